@@ -1,0 +1,11 @@
+"""Shared array aliases (jaxtyping) so signatures can name their axes once."""
+
+from jaxtyping import Array, Bool, Float, Int
+
+Scalar = Float[Array, ""]
+Vec3 = Float[Array, "3"]
+Vec4 = Float[Array, "4"]
+Quat = Float[Array, "4"]  # (w, x, y, z), body to world
+Mat3 = Float[Array, "3 3"]
+
+__all__ = ["Array", "Bool", "Float", "Int", "Scalar", "Vec3", "Vec4", "Quat", "Mat3"]
