@@ -2,11 +2,27 @@
 
 from cnmhe.dynamics._geometry import RotorGeometry
 from cnmhe.dynamics._params import (
-    GRAVITY, LAYOUTS, VEHICLES, VehicleParams, crazyflie21, crazyflie21_rotorpy, vehicle,
+    GRAVITY,
+    LAYOUTS,
+    VEHICLES,
+    VehicleParams,
+    crazyflie21,
+    crazyflie21_rotorpy,
+    vehicle,
 )
 from cnmhe.dynamics._so3 import (
-    hat, quat_conj, quat_exp, quat_log, quat_mul, quat_normalize, quat_to_rot, rot_to_quat,
-    rot_z, so3_exp, so3_log, vee,
+    hat,
+    quat_conj,
+    quat_exp,
+    quat_log,
+    quat_mul,
+    quat_normalize,
+    quat_to_rot,
+    rot_to_quat,
+    rot_z,
+    so3_exp,
+    so3_log,
+    vee,
 )
 
 __all__ = [

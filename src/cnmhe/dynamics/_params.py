@@ -14,7 +14,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._types import Float, Array
+from cnmhe._types import Array, Float
 
 GRAVITY = 9.81  # m/s^2, world frame z up: gravity is -GRAVITY e3
 

@@ -32,8 +32,32 @@ class DownlinkMeas(NamedTuple):
 
 
 class DisturbanceEstimator(Protocol[S]):
-    """init(x0) -> state; update(state, meas) -> (state, F_dist_w, tau_dist_b)."""
+    """init(x0) -> state; update(state, meas, info) -> (state, F_dist_w, tau_dist_b).
+
+    `x0` is the first DownlinkMeas; `info` a FrameInfo (see below).
+    """
 
     def init(self, x0) -> S: ...
 
-    def update(self, state: S, meas: DownlinkMeas) -> tuple[S, Array, Array]: ...
+    def update(self, state: S, meas: DownlinkMeas, info) -> tuple[S, Array, Array]: ...
+
+
+class FrameInfo(NamedTuple):
+    """What the off-board side may know at a frame besides the packet.
+
+    On hardware and in log replay the truths are unknown (NaN, context -1); in simulation they are
+    filled in. Deployed estimators ignore them; training uses the reference (and the true
+    disturbance for the supervised loss) and the FullContext oracle uses the true context.
+
+    Attributes:
+        t: () s. ref_p, ref_v: (3,) reference position and velocity at t.
+        F_true_w, tau_true_b: (3,) true disturbance (NaN when unknown).
+        context: () int, true context index (-1 when unknown).
+    """
+
+    t: Float[Array, ""]
+    ref_p: Float[Array, "3"]
+    ref_v: Float[Array, "3"]
+    F_true_w: Float[Array, "3"]
+    tau_true_b: Float[Array, "3"]
+    context: Array

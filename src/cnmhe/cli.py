@@ -1,0 +1,137 @@
+"""The `cnmhe` command: fly, list contexts and environments (and, as they land, train, select,
+table, reproduce and replay)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Contextual NeuroMHE: wind estimation and control for quadrotors.")
+console = Console()
+
+
+def _fail(msg: str) -> None:
+    console.print(f"[bold red]error:[/] {msg}")
+    raise typer.Exit(2)
+
+
+@app.command()
+def contexts():
+    """List the 13 training contexts of the paper."""
+    from cnmhe.world import CONTEXTS
+
+    t = Table(title="training contexts (straight line along +x through one fan's jet)")
+    for col in ("index", "name", "direction", "level", "speed at the line [m/s]"):
+        t.add_column(col)
+    for c in CONTEXTS:
+        t.add_row(str(c.index), c.name, c.direction, c.level, f"{c.speed:.2f}")
+    console.print(t)
+
+
+@app.command()
+def envs():
+    """List the three test environments and their quadrant contexts."""
+    from cnmhe.world import CONTEXTS, ENVIRONMENTS
+
+    t = Table(title="test environments (1.5 m x 1.5 m x 1 m)")
+    for col in ("env", "fans", "quadrants (x-,y-) (x+,y-) (x+,y+) (x-,y+)"):
+        t.add_column(col)
+    for e in ENVIRONMENTS:
+        quads = ", ".join(CONTEXTS[i].name for i in e.quadrant_contexts)
+        t.add_row(str(e.index), e.fans_description, quads)
+    console.print(t)
+
+
+@app.command()
+def fly(
+    env: int = typer.Option(3, "--env", help="test environment: 1, 2 or 3"),
+    trajectory: str = typer.Option("figure8", help="hover, square, figure8 or line"),
+    method: str = typer.Option("base", help="base, mhe, neuromhe, one, k, full, random-k, "
+                                            "kmedian-k"),
+    context: str = typer.Option(None, help="fly in one training context's wind instead of the "
+                                           "environment's fans (see `cnmhe contexts`)"),
+    corner: int = typer.Option(0, help="hover start corner 0..3"),
+    seed: int = typer.Option(0, help="random seed (sensor noise, turbulence, packet loss)"),
+    model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
+    bank: Path = typer.Option(None, help="model bank folder (one, k, full, random-k, kmedian-k)"),
+    out: Path = typer.Option(None, help="output folder (default runs/fly-...)"),
+):
+    """Fly one simulated flight and write metrics.json, flight.parquet and pictures."""
+    from cnmhe.experiments import check_method
+    from cnmhe.trajectories import TRAJECTORIES
+    from cnmhe.world import context_by_name, environment
+
+    try:
+        environment(env)
+        if trajectory not in TRAJECTORIES:
+            raise ValueError(f"unknown trajectory {trajectory!r}; allowed: "
+                             f"{', '.join(TRAJECTORIES)}")
+        check_method(method)
+        if context is not None:
+            context_by_name(context)
+        if seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {seed}")
+    except ValueError as exc:
+        _fail(str(exc))
+
+    from cnmhe.experiments._fly import fly as fly_one
+    from cnmhe.experiments._fly import write_flight
+    from cnmhe.experiments._resolve import resolve_method
+    from cnmhe.sim import environment_scenario, training_scenario
+
+    try:
+        m = resolve_method(method, model=model, bank=bank)
+        from cnmhe.dynamics import crazyflie21
+
+        if trajectory == "line":
+            sc = training_scenario(context or "no_wind", params=crazyflie21())
+        else:
+            sc = environment_scenario(env, trajectory, corner=corner, context=context,
+                                      params=crazyflie21())
+    except ValueError as exc:
+        _fail(str(exc))
+    out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
+    with console.status(f"compiling and flying {trajectory} in environment {env} "
+                        f"({method}) ..."):
+        t0 = time.perf_counter()
+        result = fly_one(m, sc, seed)
+        wall = time.perf_counter() - t0
+    meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
+            "seed": seed, "corner": corner, "wall_s": round(wall, 3)}
+    title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
+    from cnmhe.world import environment as get_env
+
+    e = get_env(env)
+    fans = [(f.position_w, f.direction_w) for f in e.fan_list()] if hasattr(e, "fan_list") \
+        else None
+    metrics = write_flight(result, out, meta, fans=fans,
+                           bounds=(sc.bounds_lo, sc.bounds_hi), title=title)
+    _print_metrics(metrics, out)
+
+
+def _print_metrics(metrics: dict, out: Path) -> None:
+    if metrics["crashed"]:
+        console.print(f"[bold red]CRASHED[/] at t = {metrics['crash_time_s']:.2f} s")
+    else:
+        line = (f"RMSE APE {metrics['rmse_ape']:.4f} m, max APE {metrics['max_ape']:.4f} m, "
+                f"{metrics['duration_s']:.1f} s flown")
+        if metrics.get("force_rmse") is not None:
+            line += f", force RMSE {1e3 * metrics['force_rmse']:.2f} mN"
+        console.print(line)
+    console.print(f"wrote {out}/metrics.json, flight.parquet, path3d.png, ape.png")
+
+
+def main():  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()
+
+__all__ = ["app", "json"]

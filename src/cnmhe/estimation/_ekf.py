@@ -1,0 +1,207 @@
+"""The on-board EKF (the paper's "Base Controller" state estimator), run at the control rate.
+
+A multiplicative (error-state) EKF. Nominal state: p_w, v_w, q_wb. Error state (9,):
+[dp (world), dv (world), dtheta (body)] with q_true = q_nom * exp(dtheta) (a right, body-frame
+perturbation, so the attitude covariance lives in the tangent space and stays 3x3).
+
+Prediction (one step of length dt, inputs held over the step):
+    a = f R e3 / m - g e3,   p' = p + v dt + a dt^2/2,   v' = v + a dt,   q' = q * exp(gyro dt).
+Wind and thrust errors are not modelled: they are the process noise, a white acceleration of
+density accel_noise (the continuous white-noise-acceleration model, discretised exactly), and the
+gyro noise drives the attitude error as a random walk of density gyro_noise.
+
+Updates (each only when its flag is set; a False flag leaves the state bit-for-bit unchanged):
+position z = p + n, velocity z = v + n, attitude z = q * exp(n) with residual log(q^-1 z).
+Each update is Joseph-form with the gain from a Cholesky solve (never an explicit inverse),
+followed by injection into the nominal state and the covariance reset of the error-state EKF.
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import cho_factor, cho_solve
+
+from cnmhe._types import Array, Bool, Float, Scalar, Vec3
+from cnmhe.dynamics import (
+    GRAVITY,
+    VehicleParams,
+    hat,
+    quat_conj,
+    quat_exp,
+    quat_log,
+    quat_mul,
+    quat_normalize,
+    quat_to_rot,
+    so3_exp,
+)
+from cnmhe.estimation._nav import NavState
+
+_E3 = np.array([0.0, 0.0, 1.0])
+
+
+def _check_scalar(cls: str, name: str, value, allow_zero: bool) -> None:
+    if isinstance(value, jax.core.Tracer):  # built inside jit: nothing concrete to check
+        return
+    v = np.asarray(value, dtype=float)
+    bad = not np.all(np.isfinite(v)) or (np.any(v < 0) if allow_zero else np.any(v <= 0))
+    if bad:
+        allowed = "non-negative" if allow_zero else "positive"
+        raise ValueError(f"{cls}.{name} must be {allowed} and finite, got {v.tolist()}")
+
+
+def _vec3(x) -> Float[Array, "3"]:
+    return jnp.broadcast_to(jnp.asarray(x, dtype=float), (3,))
+
+
+class EKFConfig(eqx.Module):
+    """Noise levels of the on-board EKF (SI units).
+
+    Attributes:
+        accel_noise: (3,) white-acceleration density per world axis, m/s^2/sqrt(Hz): covers wind
+            and thrust errors. Default (0.5, 0.5, 1.0), the magnitudes of the Crazyflie
+            firmware's kalman_core procNoiseAcc_xy / procNoiseAcc_z, read here as densities.
+        gyro_noise: rate-noise density, rad/s/sqrt(Hz) (drives the attitude random walk).
+        pos_std: position measurement noise, m (motion capture: millimetres).
+        vel_std: velocity measurement noise, m/s.
+        att_std: attitude measurement noise per axis, rad.
+        p0_std, v0_std, theta0_std: initial standard deviations, m, m/s, rad.
+        gyro_cutoff_hz: first-order low-pass on the output body rate, Hz; 0 passes the gyro.
+    Process-noise and initial levels may be zero; measurement noises must be positive.
+    """
+
+    accel_noise: Float[Array, "3"] = eqx.field(default=(0.5, 0.5, 1.0), converter=_vec3)
+    gyro_noise: float = 0.01
+    pos_std: float = 2e-3
+    vel_std: float = 0.05
+    att_std: float = 0.02
+    p0_std: float = 0.05
+    v0_std: float = 0.1
+    theta0_std: float = 0.05
+    gyro_cutoff_hz: float = 0.0
+
+    def __check_init__(self):
+        for name in ("accel_noise", "gyro_noise", "p0_std", "v0_std", "theta0_std",
+                     "gyro_cutoff_hz"):
+            _check_scalar("EKFConfig", name, getattr(self, name), allow_zero=True)
+        for name in ("pos_std", "vel_std", "att_std"):
+            _check_scalar("EKFConfig", name, getattr(self, name), allow_zero=False)
+
+
+class EKFState(NamedTuple):
+    """Nominal state, error covariance and filtered rate of the EKF.
+
+    Attributes:
+        p_w: (3,) m; v_w: (3,) m/s; q_wb: (4,) unit quaternion, body to world.
+        omega_b: (3,) output body rate (the gyro, low-passed if configured), rad/s.
+        P: (9, 9) covariance of [dp, dv, dtheta].
+    """
+
+    p_w: Float[Array, "3"]
+    v_w: Float[Array, "3"]
+    q_wb: Float[Array, "4"]
+    omega_b: Float[Array, "3"]
+    P: Float[Array, "9 9"]
+
+
+def ekf_init(cfg: EKFConfig, nav0: NavState) -> EKFState:
+    """Start the filter at nav0 with the configured initial standard deviations."""
+    std = jnp.concatenate([jnp.full(3, cfg.p0_std), jnp.full(3, cfg.v0_std),
+                           jnp.full(3, cfg.theta0_std)])
+    return EKFState(jnp.asarray(nav0.p_w, float), jnp.asarray(nav0.v_w, float),
+                    quat_normalize(jnp.asarray(nav0.q_wb, float)),
+                    jnp.asarray(nav0.omega_b, float), jnp.diag(std * std))
+
+
+def process_noise(cfg: EKFConfig, dt) -> Float[Array, "9 9"]:
+    """Discrete process noise over dt: white acceleration on (p, v), a rate random walk on theta."""
+    qa = cfg.accel_noise ** 2
+    Q = jnp.zeros((9, 9))
+    Q = Q.at[0:3, 0:3].set(jnp.diag(qa * dt**3 / 3))
+    Q = Q.at[0:3, 3:6].set(jnp.diag(qa * dt**2 / 2))
+    Q = Q.at[3:6, 0:3].set(jnp.diag(qa * dt**2 / 2))
+    Q = Q.at[3:6, 3:6].set(jnp.diag(qa * dt))
+    return Q.at[6:9, 6:9].set(jnp.eye(3) * cfg.gyro_noise**2 * dt)
+
+
+def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: Vec3,
+                f_cmd: Scalar, dt) -> EKFState:
+    """Propagate over dt with the measured gyro (rad/s) and the commanded collective f_cmd (N)."""
+    R = quat_to_rot(state.q_wb)
+    a = f_cmd / params.mass * (R @ _E3) - GRAVITY * _E3
+    p = state.p_w + state.v_w * dt + 0.5 * a * dt**2
+    v = state.v_w + a * dt
+    q = quat_normalize(quat_mul(state.q_wb, quat_exp(gyro_b * dt)))
+
+    # d a / d dtheta: R exp(dtheta) e3 ~ R (e3 + dtheta x e3) = R e3 - R hat(e3) dtheta.
+    Ja = -f_cmd / params.mass * (R @ hat(jnp.asarray(_E3)))
+    I3, Z3 = jnp.eye(3), jnp.zeros((3, 3))
+    F = jnp.block([[I3, dt * I3, 0.5 * dt**2 * Ja],
+                   [Z3, I3, dt * Ja],
+                   [Z3, Z3, so3_exp(-gyro_b * dt)]])
+    P = F @ state.P @ F.T + process_noise(cfg, dt)
+
+    # First-order low-pass on the output rate; cutoff 0 means alpha = 1 (the raw gyro).
+    fc = jnp.asarray(cfg.gyro_cutoff_hz, float)
+    on = fc > 0
+    tau = 1.0 / (2 * jnp.pi * jnp.where(on, fc, 1.0))
+    alpha = jnp.where(on, dt / (dt + tau), 1.0)
+    omega = state.omega_b + alpha * (gyro_b - state.omega_b)
+    return EKFState(p, v, q, omega, 0.5 * (P + P.T))
+
+
+def _update_block(state: EKFState, r: Vec3, i0: int, std: float, new: Bool[Array, ""]) -> EKFState:
+    """One 3-row update with H = [0 .. I (at columns i0:i0+3) .. 0], applied only when new."""
+    P = state.P
+    Rm = jnp.eye(3) * std**2
+    HP = P[i0:i0 + 3, :]
+    S = HP[:, i0:i0 + 3] + Rm
+    K = cho_solve(cho_factor(S, lower=True), HP).T  # K = P H^T S^-1, by a solve
+    dx = K @ r
+    IKH = jnp.eye(9).at[:, i0:i0 + 3].add(-K)  # I - K H, H a column selector
+    P_new = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form: symmetric and PSD by construction
+
+    dth = dx[6:9]
+    q_new = quat_normalize(quat_mul(state.q_wb, quat_exp(dth)))
+    # Error-state reset: the covariance moves to the tangent space at the new nominal attitude.
+    G = jnp.eye(9).at[6:9, 6:9].add(-0.5 * hat(dth))
+    P_new = G @ P_new @ G.T
+    cand = EKFState(state.p_w + dx[0:3], state.v_w + dx[3:6], q_new, state.omega_b,
+                    0.5 * (P_new + P_new.T))
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(new, a, b), cand, state)
+
+
+def ekf_update(cfg: EKFConfig, state: EKFState, meas_p: Vec3, meas_v: Vec3,
+               meas_q: Float[Array, "4"], new_p, new_v, new_q) -> EKFState:
+    """Fuse whichever of position (m), velocity (m/s) and attitude (quaternion) are fresh."""
+    state = _update_block(state, meas_p - state.p_w, 0, cfg.pos_std, new_p)
+    state = _update_block(state, meas_v - state.v_w, 3, cfg.vel_std, new_v)
+    r_q = quat_log(quat_mul(quat_conj(state.q_wb), meas_q))
+    return _update_block(state, r_q, 6, cfg.att_std, new_q)
+
+
+def ekf_nav(state: EKFState) -> NavState:
+    """The controller's view of the filter."""
+    return NavState(state.p_w, state.v_w, state.q_wb, state.omega_b)
+
+
+def ekf_step(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: Vec3, f_cmd: Scalar,
+             meas_p: Vec3, meas_v: Vec3, meas_q: Float[Array, "4"], new_p, new_v, new_q,
+             dt) -> tuple[EKFState, NavState]:
+    """One 500 Hz step: predict with (gyro_b, f_cmd) over dt, then fuse the fresh measurements.
+
+    Args:
+        cfg: `EKFConfig`; params: vehicle (mass).
+        state: `EKFState`.
+        gyro_b: (3,) measured body rate, rad/s. f_cmd: () commanded collective thrust, N.
+        meas_p: (3,) m, meas_v: (3,) m/s, meas_q: (4,) quaternion: the latest measurements.
+        new_p, new_v, new_q: () bool, True when the matching measurement is fresh this step.
+        dt: step, s.
+    Returns:
+        (new EKFState, NavState for the controller).
+    """
+    state = ekf_predict(cfg, params, state, gyro_b, f_cmd, dt)
+    state = ekf_update(cfg, state, meas_p, meas_v, meas_q, new_p, new_v, new_q)
+    return state, ekf_nav(state)

@@ -1,0 +1,139 @@
+"""Kalman-filter / RTS-smoother solutions of the window's linear-quadratic problems.
+
+Both functions solve, for points k = 0..N and transitions k = 0..N-1,
+
+    min  1/2 |X_0 - Xbar|^2_{Pi^-1}  +  sum_k  1/2 X_k^T A_k X_k + X_k^T B_k W_k
+                                              + 1/2 W_k^T D_k W_k + a_k^T X_k + b_k^T W_k
+    s.t. X_{k+1} = F_k X_k + G_k W_k + c_k,
+
+(A_N and a_N at the last point, no W_N), whose Lagrangian carries + Lam_k^T (X_{k+1} - F_k X_k
+- G_k W_k - c_k). With the paper's symbols (Eqs. 10-16, L^xx = A, L^xw = B, L^ww = D,
+L^x theta = a, L^w theta = b):
+
+    S_k = B D^-1 B^T - A,   T_k = B D^-1 b - a,   Fbar_k = F - G D^-1 B^T,
+    forward:   P_0 = Pi,  Xhat_{0|-1} = Xbar,
+               C_k = (I - P_k S_k)^-1 P_k,   X^KF_k = (I + C_k S_k) Xhat_{k|k-1} + C_k T_k,
+               Xhat_{k+1|k} = Fbar_k X^KF_k - G D^-1 b_k + c_k,
+               P_{k+1} = Fbar_k C_k Fbar_k^T + G_k D_k^-1 G_k^T,
+    backward:  Lam_{N-1} = S_N X^KF_N + T_N,  X_N = X^KF_N,
+               X_k = X^KF_k + C_k Fbar_k^T Lam_k,   Lam_{k-1} = Fbar_k^T Lam_k + S_k X_k + T_k
+               (the last is the paper's Eq. 15 once X_k is substituted),
+               W_k = D^-1 (G^T Lam_k - B^T X_k - b_k).
+(Derivation: X_k = Xhat_{k|k-1} + P_k Lam_{k-1} holds by induction; the stationarity in X_k
+gives Lam_{k-1}, the one in W_k gives W_k.) c_k = 0 in the auxiliary MHE of the gradient.
+
+`smoother_diag` is the Gauss-Newton case: A_k diagonal and nonzero only at the measured states,
+B = 0, D diagonal; each update then folds in one measured state at a time (rank-one updates:
+no factorisation at all). `auxiliary_mhe` is the general case with dense A, B, D and a matrix
+right-hand side (the 25 columns of d/dtheta); it uses LU solves, never an inverse.
+Both work for any state size n and noise size p; the MHE calls them on its two 6-state blocks
+(vmapped over the block axis).
+"""
+
+import jax
+import jax.numpy as jnp
+
+from cnmhe._types import Array, Float
+
+
+def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
+                  s: Float[Array, "n1 nx"], a: Float[Array, "n1 nx"],
+                  F: Float[Array, "n nx nx"], G: Float[Array, "n nx nw"],
+                  d: Float[Array, "n nw"], b: Float[Array, "n nw"], c: Float[Array, "n nx"],
+                  measured: tuple[int, ...]):
+    """Solve the LQ problem with A_k = diag(s_k), B = 0, D_k = diag(d_k), Pi = diag(prior_cov).
+
+    Only the entries `measured` (static) of s_k and a_k may be nonzero.
+    Returns (X (N+1, nx), W (N, nw), Lam (N, nx)).
+    """
+    def update(Xh, Pk, sk, ak):
+        # Fold in 1/2 s_j X_j^2 + a_j X_j for one measured state j at a time: with C the
+        # current covariance, C' = C - s_j C e_j e_j^T C / (1 + s_j C_jj) and the mean moves by
+        # -C e_j (s_j X_j + a_j) / (1 + s_j C_jj); the denominator is >= 1.
+        for j in measured:
+            cj = Pk[:, j]
+            den = 1.0 + sk[j] * cj[j]
+            Xh = Xh - cj * ((sk[j] * Xh[j] + ak[j]) / den)
+            Pk = Pk - (sk[j] / den) * jnp.outer(cj, cj)
+        return Xh, Pk
+
+    def forward(carry, inp):
+        Xh, Pk = carry
+        sk, ak, Fk, Gk, dk, bk, ck = inp
+        Xkf, Ck = update(Xh, Pk, sk, ak)
+        Xh_next = Fk @ Xkf - Gk @ (bk / dk) + ck
+        P_next = Fk @ Ck @ Fk.T + (Gk / dk) @ Gk.T
+        return (Xh_next, 0.5 * (P_next + P_next.T)), (Xkf, Ck)
+
+    (Xh_N, P_N), (Xkf, C) = jax.lax.scan(
+        forward, (xbar, jnp.diag(prior_cov)), (s[:-1], a[:-1], F, G, d, b, c))
+    Xkf_N, _ = update(Xh_N, P_N, s[-1], a[-1])
+
+    def backward(lam, inp):
+        Xkf_k, Ck, Fk, sk, ak = inp
+        Ft_lam = Fk.T @ lam
+        Xk = Xkf_k + Ck @ Ft_lam
+        return Ft_lam - sk * Xk - ak, (Xk, lam)
+
+    lam_last = -s[-1] * Xkf_N - a[-1]
+    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, F, s[:-1], a[:-1]), reverse=True)
+    X = jnp.concatenate([X, Xkf_N[None]], 0)
+    W = (jnp.einsum("kxw,kx->kw", G, Lam) - b) / d
+    return X, W, Lam
+
+
+def auxiliary_mhe(prior_cov: Float[Array, "nx nx"], Xbar: Float[Array, "nx m"],
+                  A: Float[Array, "n1 nx nx"], B: Float[Array, "n nx nw"],
+                  D: Float[Array, "n nw nw"], a: Float[Array, "n1 nx m"],
+                  b: Float[Array, "n nw m"], F: Float[Array, "n nx nx"],
+                  G: Float[Array, "n nx nw"]):
+    """Solve the general LQ problem (c = 0) by Eqs. 10-16.
+
+    Returns (X (N+1, nx, m), W (N, nw, m), Lam (N, nx, m)).
+    """
+    nx = F.shape[-1]
+    eye = jnp.eye(nx, dtype=F.dtype)
+
+    def reduce(Ak, Bk, Dk, ak, bk, Fk, Gk):
+        # One LU of L^ww for the three right-hand sides D^-1 [B^T, b, G^T].
+        Z = jnp.linalg.solve(Dk, jnp.concatenate([Bk.T, bk, Gk.T], 1))
+        DB, Db, DG = Z[:, :nx], Z[:, nx:-nx], Z[:, -nx:]
+        S = Bk @ DB - Ak
+        T = Bk @ Db - ak
+        Fbar = Fk - Gk @ DB
+        noise = Gk @ DG
+        return S, T, Fbar, Gk @ Db, 0.5 * (noise + noise.T)
+
+    S, T, Fbar, offset, noise = jax.vmap(reduce)(A[:-1], B, D, a[:-1], b, F, G)
+    S_N, T_N = -A[-1], -a[-1]
+
+    def update(Xh, Pk, Sk, Tk):
+        # (C, X^KF) = (I - P S)^-1 [P, Xhat + P T]: one LU for both (Eqs. 13-14).
+        Z = jnp.linalg.solve(eye - Pk @ Sk, jnp.concatenate([Pk, Xh + Pk @ Tk], 1))
+        Ck = Z[:, :nx]
+        return Z[:, nx:], 0.5 * (Ck + Ck.T)
+
+    def forward(carry, inp):
+        Xh, Pk = carry
+        Sk, Tk, Fb, off, nz = inp
+        Xkf, Ck = update(Xh, Pk, Sk, Tk)
+        return (Fb @ Xkf - off, Fb @ Ck @ Fb.T + nz), (Xkf, Ck)  # Eqs. 11-12
+
+    (Xh_N, P_N), (Xkf, C) = jax.lax.scan(forward, (Xbar, prior_cov), (S, T, Fbar, offset, noise))
+    Xkf_N, _ = update(Xh_N, P_N, S_N, T_N)
+
+    def backward(lam, inp):
+        Xkf_k, Ck, Fb, Sk, Tk = inp
+        Ft_lam = Fb.T @ lam
+        Xk = Xkf_k + Ck @ Ft_lam  # Eq. 16
+        return Ft_lam + Sk @ Xk + Tk, (Xk, lam)  # Eq. 15
+
+    lam_last = S_N @ Xkf_N + T_N
+    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, Fbar, S, T), reverse=True)
+    X = jnp.concatenate([X, Xkf_N[None]], 0)
+
+    def w_of(Dk, Bk, bk, Gk, Xk, Lk):
+        return jnp.linalg.solve(Dk, Gk.T @ Lk - Bk.T @ Xk - bk)
+
+    W = jax.vmap(w_of)(D, B, b, G, X[:-1], Lam)
+    return X, W, Lam

@@ -1,0 +1,72 @@
+"""Fly one scenario with one method and write what a person wants to see: metrics.json, the
+flight log (Parquet), the 3D path and APE over time with the contexts shaded."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from cnmhe.experiments._metrics import flight_metrics
+from cnmhe.experiments._methods import Method
+from cnmhe.io._records import write_record
+from cnmhe.sim import LoopConfig, Scenario, simulate
+from cnmhe.world import CONTEXTS
+
+
+
+@dataclass
+class FlightResult:
+    record: object  # FlightRecord with NumPy leaves
+    metrics: dict
+
+
+def loop_config(method: Method, **kw) -> LoopConfig:
+    return LoopConfig.default(disturbance_aware=method.disturbance_aware, **kw)
+
+
+def fly(method: Method, sc: Scenario, seed: int = 0, cfg: LoopConfig | None = None,
+        progress=None) -> FlightResult:
+    """One flight; compiled once per (method structure, fan count) and reused."""
+    cfg = cfg or loop_config(method)
+    rec = simulate(cfg, method.estimator, sc, jax.random.key(seed), progress=progress)
+    names = [c.name for c in CONTEXTS]
+    return FlightResult(rec, flight_metrics(rec, has_estimate=method.has_estimate,
+                                            context_names=names))
+
+
+def fly_batch(method: Method, sc: Scenario, seeds, cfg: LoopConfig | None = None,
+              progress=None):
+    """A batch of flights (scenario leaves with a leading flight axis, one seed each)."""
+    cfg = cfg or loop_config(method)
+    keys = jax.vmap(jax.random.key)(np.asarray(seeds))
+    rec = simulate(cfg, method.estimator, sc, keys, batched=True, progress=progress)
+    names = [c.name for c in CONTEXTS]
+    out = []
+    for i in range(len(seeds)):
+        r = jax.tree.map(lambda x, i=i: x[i], rec)
+        out.append(FlightResult(r, flight_metrics(r, has_estimate=method.has_estimate,
+                                                  context_names=names)))
+    return out
+
+
+def write_flight(result: FlightResult, out: Path, meta: dict, fans=None, bounds=None,
+                 title: str = "") -> dict:
+    """Write metrics.json, flight.parquet, path3d.png and ape.png into `out`."""
+    from cnmhe.report import plot_ape_over_time, plot_path_3d
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = {**meta, **result.metrics}
+    tmp = out / "metrics.json.tmp"
+    tmp.write_text(json.dumps(metrics, indent=2))
+    tmp.replace(out / "metrics.json")
+    write_record(result.record, out / "flight.parquet", {k: v for k, v in meta.items()})
+    name = meta.get("method", "flight")
+    plot_path_3d({name: result.record}, out / "path3d.png", bounds=bounds, fans=fans,
+                 title=title)
+    plot_ape_over_time({name: result.record}, CONTEXTS, out / "ape.png", title=title)
+    return metrics

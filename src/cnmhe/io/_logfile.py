@@ -1,0 +1,168 @@
+"""Reading and writing flight-log files: CSV + JSON sidecar, or Parquet with embedded metadata.
+
+Writes are atomic (temporary files, then rename): an error leaves no half-written file and an
+existing file untouched. Reads validate the whole table before returning a `FlightLog`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from cnmhe.io import _schema as S
+from cnmhe.io._atomic import atomic_paths
+from cnmhe.io._meta import LogMeta
+from cnmhe.io._validate import (
+    LogIssue,
+    LogValidationError,
+    ValidationConfig,
+    check_columns,
+    raise_for_issues,
+    validate_log,
+)
+
+META_KEY = b"cnmhe.meta"
+SIDECAR_SUFFIX = ".meta.json"
+_CSV = (".csv",)
+_PARQUET = (".parquet", ".pq")
+
+
+def read_csv_exact(path: str | os.PathLike, **kw) -> pd.DataFrame:
+    """pd.read_csv that parses every float exactly (pandas < 3 needs float_precision for it)."""
+    if int(pd.__version__.split(".")[0]) < 3:
+        kw.setdefault("float_precision", "round_trip")
+    return pd.read_csv(path, **kw)
+
+
+def sidecar_path(path: str | os.PathLike) -> Path:
+    """The metadata sidecar `<file>.meta.json` (flight.csv -> flight.csv.meta.json)."""
+    p = Path(path)
+    return p.with_name(p.name + SIDECAR_SUFFIX)
+
+
+def _format(path: Path) -> Literal["csv", "parquet"]:
+    suffix = path.suffix.lower()
+    if suffix in _CSV:
+        return "csv"
+    if suffix in _PARQUET:
+        return "parquet"
+    raise ValueError(f"{str(path)!r}: unknown log format {suffix!r}; allowed suffixes: "
+                     f"{_CSV + _PARQUET}")
+
+
+def write_log(log: S.FlightLog, path: str | os.PathLike,
+              attitude: Literal["quaternion", "matrix"] = "quaternion",
+              config: ValidationConfig | None = None) -> Path:
+    """Write one flight to `path` (.csv with a `.meta.json` sidecar, or .parquet).
+
+    The log is validated first (errors raise `LogValidationError` and nothing is written).
+    Floats are written at full precision, so `read_log` returns the same numbers.
+
+    Args:
+        log: the flight.
+        path: target file; its folder must exist.
+        attitude: store q_w..q_z ("quaternion") or r_00..r_22 ("matrix").
+        config: validation thresholds.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    fmt = _format(path)
+    validate_log(log, source=str(path), config=config)
+    cols = log.columns(attitude)
+    meta_json = json.dumps(log.meta.as_dict(), indent=2, sort_keys=True)
+    if fmt == "csv":
+        frame = pd.DataFrame({c: (v.astype(np.int8) if c == S.VALID else v)
+                              for c, v in cols.items()})
+        with atomic_paths([path, sidecar_path(path)]) as (tmp, tmp_meta):
+            # pandas writes floats with repr() (the shortest string that reads back exactly) and
+            # its default parser reads them back exactly; the round-trip test checks both.
+            frame.to_csv(tmp, index=False, na_rep="nan")
+            tmp_meta.write_text(meta_json + "\n", encoding="utf-8")
+    else:
+        table = pa.table({c: (pa.array(v.astype(str)) if c == S.CONTEXT else pa.array(v))
+                          for c, v in cols.items()})
+        table = table.replace_schema_metadata({META_KEY: meta_json.encode("utf-8")})
+        with atomic_paths([path]) as (tmp,):
+            pq.write_table(table, tmp)
+    return path
+
+
+def _read_meta(path: Path, embedded: bytes | None) -> LogMeta:
+    sidecar = sidecar_path(path)
+    try:
+        if embedded is not None:
+            raw = json.loads(embedded.decode("utf-8"))
+        elif sidecar.is_file():
+            raw = json.loads(sidecar.read_text(encoding="utf-8"))
+        else:
+            where = "a Parquet 'cnmhe.meta' key or " if _format(path) == "parquet" else ""
+            raise ValueError(f"no metadata: expected {where}the sidecar {sidecar.name!r} "
+                             "next to the log; write it (mass, inertia, context; see "
+                             "docs/flight_logs.md)")
+        return LogMeta.from_dict(raw)
+    except (ValueError, json.JSONDecodeError) as err:
+        issue = LogIssue("metadata", "error", f"{path}: metadata: {err}")
+        raise LogValidationError([issue]) from err
+
+
+def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -> np.ndarray:
+    if name == S.CONTEXT:
+        return values.astype(str).to_numpy(object)
+    if name == S.VALID:
+        mapped = values.map(lambda v: {"true": 1, "false": 0}.get(str(v).strip().lower(), v))
+        num = pd.to_numeric(mapped, errors="coerce").to_numpy(float)
+        bad = ~np.isin(num, (0.0, 1.0))
+    else:
+        num = pd.to_numeric(values, errors="coerce").to_numpy(float)
+        # A text cell becomes NaN under coercion; report it instead of silently dropping it.
+        bad = np.isnan(num) & values.notna().to_numpy() & ~values.astype(str).str.strip(
+            ).str.lower().isin(["nan", ""]).to_numpy()
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        issues.append(LogIssue("not_numeric", "error", f"{source}: column '{name}', row {row}: "
+                               f"value {values.iloc[row]!r} is not "
+                               f"{'0/1' if name == S.VALID else 'a number'}. Fix: repair the cell",
+                               name, row))
+    return num.astype(bool) if name == S.VALID else num
+
+
+def read_log(path: str | os.PathLike, config: ValidationConfig | None = None) -> S.FlightLog:
+    """Read and validate one flight written by `write_log` (or by hand in the same schema).
+
+    Raises:
+        FileNotFoundError: no such file.
+        LogValidationError: every problem found (columns, rows, units, metadata), at once.
+    Warnings:
+        LogValidationWarning for fixable problems (small gaps, ignored columns).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no flight log at {str(path)!r}")
+    fmt = _format(path)
+    if fmt == "csv":
+        frame = read_csv_exact(path, dtype={S.CONTEXT: str},
+                            keep_default_na=False, na_values=["nan", "NaN", ""])
+        embedded = None
+    else:
+        table = pq.read_table(path)
+        embedded = (table.schema.metadata or {}).get(META_KEY)
+        frame = table.to_pandas()
+    meta = _read_meta(path, embedded)
+    issues: list[LogIssue] = []
+    cols = {c: (_column(c, frame[c], str(path), issues) if c in S.KNOWN
+                else frame[c].to_numpy()) for c in frame.columns}
+    # A text cell is also NaN to the later checks: report it once, as text.
+    seen = {(i.column, i.row) for i in issues}
+    issues += [i for i in check_columns(cols, meta, str(path), config)
+               if (i.column, i.row) not in seen]
+    raise_for_issues(issues)
+    return S.FlightLog.from_columns(cols, meta)

@@ -1,0 +1,210 @@
+"""The closed loop: plant, sensors, EKF, Lee control and the off-board estimator, as one pure
+function of (config, estimator, scenario, key), `lax.scan` over frames and ticks.
+
+One frame (50 Hz) = the off-board side receives the downlink packet, updates its disturbance
+estimate and sends the setpoint; then `ticks_per_frame` on-board ticks (500 Hz) of sensing,
+EKF, control, mixing and plant integration. Batches come from `jax.vmap` over scenarios and keys
+(see `make_rollout`). The estimator is any module with the protocol of
+`cnmhe.estimation._protocol`; it never sees the simulator, only packets.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from cnmhe.control import Setpoint, lee_control, mix, thrust_to_omega
+from cnmhe.dynamics import quat_to_rot
+from cnmhe.estimation._ekf import ekf_init, ekf_nav, ekf_step
+from cnmhe.estimation._nav import NavState
+from cnmhe.estimation._protocol import DownlinkMeas, FrameInfo
+from cnmhe.sim._link import link_init, link_step
+from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
+from cnmhe.sim._plant import PlantState, hover_state, hub_positions_w, plant_step
+from cnmhe.sim._sensors import sensors_init, sensors_step
+from cnmhe.world import gust_init, gust_step, wind_at
+
+
+class Uplink(NamedTuple):
+    sp: Setpoint
+    F_dist_w: jax.Array
+    tau_dist_b: jax.Array
+
+
+class Downlink(NamedTuple):
+    nav: NavState
+    f: jax.Array
+    M_b: jax.Array
+
+
+def _setpoint(sc: Scenario, k) -> Setpoint:
+    T = sc.ref_p.shape[0]
+    k = jnp.minimum(k, T - 1)
+    return Setpoint(sc.ref_p[k], sc.ref_v[k], sc.ref_a[k], sc.ref_j[k], sc.ref_yaw[k],
+                    sc.ref_yaw_rate[k])
+
+
+def _extrapolate(sp: Setpoint, tau) -> Setpoint:
+    """The on-board side runs the held setpoint forward by its own derivatives (Taylor)."""
+    return Setpoint(
+        sp.p + sp.v * tau + sp.a * tau**2 / 2 + sp.j * tau**3 / 6,
+        sp.v + sp.a * tau + sp.j * tau**2 / 2, sp.a + sp.j * tau, sp.j,
+        sp.yaw + sp.yaw_rate * tau, sp.yaw_rate)
+
+
+def context_at_quadrant(sc: Scenario, p_w) -> jax.Array:
+    mid = 0.5 * (sc.bounds_lo + sc.bounds_hi)
+    east, north = p_w[0] >= mid[0], p_w[1] >= mid[1]
+    q = jnp.where(north, jnp.where(east, 2, 3), jnp.where(east, 1, 0))
+    return sc.quadrant_contexts[q]
+
+
+def _crashed(cfg: LoopConfig, sc: Scenario, s: PlantState) -> jax.Array:
+    finite = jnp.all(jnp.isfinite(s.p_w)) & jnp.all(jnp.isfinite(s.q_wb))
+    m = cfg.crash_margin
+    inside = jnp.all(s.p_w >= sc.bounds_lo - m) & jnp.all(s.p_w <= sc.bounds_hi + m)
+    cos_tilt = quat_to_rot(s.q_wb)[2, 2]
+    upright = cos_tilt > jnp.cos(jnp.deg2rad(cfg.crash_tilt_deg))
+    return ~(finite & inside & upright)
+
+
+class _Onboard(NamedTuple):
+    plant: PlantState
+    sens: object
+    ekf: object
+    gust: jax.Array
+    tick: jax.Array
+    f_last: jax.Array
+    crashed: jax.Array
+
+
+def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, carry: _Onboard, xs):
+    i, noise_s, noise_g = xs
+    p = cfg.params
+    sens, r = sensors_step(cfg.sensors, carry.sens, carry.plant, carry.tick, noise_s)
+    ekf, nav = ekf_step(cfg.ekf, p, carry.ekf, r.gyro_b, carry.f_last, r.p_w, r.v_w, r.q_wb,
+                        r.new_p, r.new_v, r.new_q, cfg.dt)
+    sp = _extrapolate(up.sp, i * cfg.dt)
+    if cfg.disturbance_aware:
+        F_d, tau_d = up.F_dist_w, up.tau_dist_b
+    else:
+        F_d = tau_d = jnp.zeros(3)
+    f, M = lee_control(p, cfg.gains, nav, sp, F_d, tau_d)
+    thrusts = mix(cfg.geom, p, f, M)
+    f_applied = jnp.sum(thrusts)
+    omega_cmd = thrust_to_omega(p, thrusts)
+    wind_hubs = wind_at(sc.field, carry.gust, hub_positions_w(cfg.geom, carry.plant))
+    plant, out = plant_step(p, cfg.geom, carry.plant, omega_cmd, wind_hubs, cfg.dt)
+    gust = gust_step(sc.field, carry.gust, noise_g, cfg.dt)
+    # A crashed flight is frozen where it crashed, so no NaN or runaway leaves it.
+    crashed = carry.crashed | _crashed(cfg, sc, plant)
+    plant = jax.tree.map(lambda new, old: jnp.where(crashed, old, new), plant, carry.plant)
+    new = _Onboard(plant, sens, ekf, gust, carry.tick + 1, f_applied, crashed)
+    M_applied = (cfg.geom.allocation @ thrusts)[1:]
+    return new, (out.F_aero_w, out.tau_aero_b, f_applied, M_applied)
+
+
+class LoopCarry(NamedTuple):
+    """Everything the loop carries from one frame to the next (one flight)."""
+
+    onboard: _Onboard
+    est: object
+    uplink: object
+    downlink: object
+    down_out: Downlink
+    F_true: jax.Array
+    tau_true: jax.Array
+    key: jax.Array
+
+
+def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> LoopCarry:
+    """The state of a flight before its first frame: on the ground at sc.p0, rotors idle."""
+    p = cfg.params
+    k_gust, k_run = jax.random.split(key)
+    plant0 = hover_state(p, sc.p0)._replace(rotor_speed=jnp.full(4, p.omega_min))
+    nav0 = NavState(plant0.p_w, plant0.v_w, plant0.q_wb, plant0.omega_b)
+    on0 = _Onboard(plant0, sensors_init(cfg.sensors, plant0), ekf_init(cfg.ekf, nav0),
+                   gust_init(sc.field, k_gust), jnp.asarray(0, jnp.int32), jnp.asarray(0.0),
+                   jnp.asarray(False))
+    zero3 = jnp.zeros(3)
+    up0 = Uplink(_setpoint(sc, 0), zero3, zero3)
+    down0 = Downlink(nav0, jnp.asarray(0.0), zero3)
+    meas0 = DownlinkMeas(nav0.v_w, nav0.omega_b, nav0.q_wb, jnp.asarray(0.0), zero3,
+                         jnp.asarray(False))
+    return LoopCarry(on0, estimator.init(meas0), link_init(cfg.uplink, up0),
+                     link_init(cfg.downlink, down0), down0, zero3, zero3, k_run)
+
+
+def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
+    """Frame k (global index) of the flight; i indexes the reference rows of `sc`."""
+    n_ticks = cfg.ticks_per_frame
+    on = c.onboard
+    k_s, k_g, k_l, k_u = jax.random.split(jax.random.fold_in(c.key, k), 4)
+    # off-board: receive, estimate, command
+    qd, down_in, ok_down = link_step(cfg.downlink, c.downlink, c.down_out,
+                                     jax.random.uniform(k_l))
+    meas = DownlinkMeas(down_in.nav.v_w, down_in.nav.omega_b, down_in.nav.q_wb, down_in.f,
+                        down_in.M_b, ok_down)
+    sp = _setpoint(sc, i)
+    info = FrameInfo(k * cfg.frame_dt, sp.p, sp.v, c.F_true, c.tau_true,
+                     context_at_quadrant(sc, on.plant.p_w))
+    est, F_est, tau_est = estimator.update(c.est, meas, info)
+    qu, up_in, ok_up = link_step(cfg.uplink, c.uplink, Uplink(sp, F_est, tau_est),
+                                 jax.random.uniform(k_u))
+    # on-board: ticks_per_frame ticks at 500 Hz
+    ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)),
+             jax.random.normal(k_g, (n_ticks,) + on.gust.shape))
+    on_new, (F_a, tau_a, f_t, M_t) = jax.lax.scan(
+        lambda cc, x: _tick(cfg, sc, up_in, cc, x), on, ticks)
+    down_out = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))
+    F_mean, tau_mean = F_a.mean(0), tau_a.mean(0)
+    s = on.plant
+    rec = FlightRecord(
+        t=k * cfg.frame_dt, p_w=s.p_w, v_w=s.v_w, q_wb=s.q_wb, omega_b=s.omega_b,
+        p_ref=sp.p, p_est=on.ekf.p_w, v_est=on.ekf.v_w, F_true_w=F_mean,
+        tau_true_b=tau_mean, F_est_w=F_est, tau_est_b=tau_est, f_cmd=f_t.mean(),
+        M_cmd=M_t.mean(0), wind_w=wind_at(sc.field, on.gust, s.p_w[None])[0],
+        context=info.context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down)
+    return LoopCarry(on_new, est, qu, qd, down_out, F_mean, tau_mean, c.key), rec
+
+
+def run_frames(cfg: LoopConfig, estimator, sc: Scenario, carry: LoopCarry, k0
+               ) -> tuple[LoopCarry, FlightRecord]:
+    """Fly the frames k0 .. k0 + len(sc.ref_p) - 1; `sc` holds only those reference rows."""
+    n = sc.ref_p.shape[0]
+
+    def body(c, i):
+        return _frame(cfg, estimator, sc, c, k0 + i, i)
+
+    return jax.lax.scan(body, carry, jnp.arange(n))
+
+
+def rollout(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> FlightRecord:
+    """Fly one whole scenario in closed loop; returns the 50 Hz FlightRecord.
+
+    Args:
+        cfg: loop configuration (static structure, shared by a batch).
+        estimator: off-board disturbance estimator (protocol of estimation/_protocol.py).
+        sc: the flight's scenario (wind, reference, flight space, quadrant contexts, start).
+        key: PRNG key; every random draw of the flight derives from it.
+    Returns:
+        FlightRecord with one row per frame.
+    """
+    carry = init_carry(cfg, estimator, sc, key)
+    return run_frames(cfg, estimator, sc, carry, 0)[1]
+
+
+def make_rollout(batched: bool = True):
+    """The compiled rollout: `f(cfg, estimator, scenarios, keys) -> FlightRecord`.
+
+    Compiled once per (config structure, estimator structure, scenario shapes) by
+    `eqx.filter_jit`; new values of any array reuse the compiled code. With `batched`, every
+    scenario leaf and the keys carry a leading flight axis.
+    """
+    fn = rollout
+    if batched:
+        fn = jax.vmap(rollout, in_axes=(None, None, 0, 0))
+    return eqx.filter_jit(fn)

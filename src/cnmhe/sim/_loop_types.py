@@ -1,0 +1,135 @@
+"""Configuration, per-flight scenario and log record of the closed loop."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import numpy as np
+
+from cnmhe._types import Array, Bool, Float, Int
+from cnmhe.control import LeeGains
+from cnmhe.dynamics import RotorGeometry, VehicleParams, crazyflie21
+from cnmhe.estimation._ekf import EKFConfig
+from cnmhe.sim._link import LinkConfig
+from cnmhe.sim._sensors import SensorConfig
+
+
+class LoopConfig(eqx.Module):
+    """Everything about the closed loop that is the same for every flight of a batch.
+
+    Rates: the plant, sensors, EKF and attitude control run every tick (dt = 2 ms, 500 Hz); the
+    off-board side (setpoints, disturbance estimator, context switching) runs once a frame of
+    `ticks_per_frame` ticks (50 Hz). The radio link joins the two with latency and loss.
+
+    Attributes:
+        params, geom: the vehicle and its rotor geometry (shared by plant and mixer).
+        gains: Lee controller gains.
+        sensors, ekf: on-board sensor suite and EKF noise levels.
+        uplink: off-board -> vehicle (setpoint and disturbance estimate).
+        downlink: vehicle -> off-board (EKF state and mean commands of the last frame).
+        dt: plant tick, s. ticks_per_frame: ticks per off-board frame.
+        disturbance_aware: feed the estimator's F_dist, tau_dist to the controller.
+        crash_margin: m outside the flight space at which a flight counts as crashed.
+        crash_tilt_deg: tilt beyond which a flight counts as flipped.
+    """
+
+    params: VehicleParams
+    geom: RotorGeometry
+    gains: LeeGains
+    sensors: SensorConfig
+    ekf: EKFConfig
+    uplink: LinkConfig
+    downlink: LinkConfig
+    dt: float = eqx.field(static=True, default=0.002)
+    ticks_per_frame: int = eqx.field(static=True, default=10)
+    disturbance_aware: bool = eqx.field(static=True, default=False)
+    crash_margin: float = eqx.field(static=True, default=0.5)
+    crash_tilt_deg: float = eqx.field(static=True, default=90.0)
+
+    def __check_init__(self):
+        if not (np.isfinite(self.dt) and 0 < self.dt <= 0.01):
+            raise ValueError(f"LoopConfig.dt = {self.dt} s; use a plant step in (0, 0.01] s")
+        if int(self.ticks_per_frame) < 1:
+            raise ValueError(f"LoopConfig.ticks_per_frame = {self.ticks_per_frame}; must be >= 1")
+        if not 0 < self.crash_tilt_deg <= 180:
+            raise ValueError(f"LoopConfig.crash_tilt_deg = {self.crash_tilt_deg}; use (0, 180]")
+
+    @property
+    def frame_dt(self) -> float:
+        return self.dt * self.ticks_per_frame
+
+    @classmethod
+    def default(cls, params: VehicleParams | None = None, *, disturbance_aware: bool = False,
+                uplink_latency_s: float = 0.02, downlink_latency_s: float = 0.02,
+                loss_prob: float = 0.0, sensors: SensorConfig | None = None) -> LoopConfig:
+        """The Crazyflie set-up: 500 Hz on board, 50 Hz off board, one-frame radio latency."""
+        params = params or crazyflie21()
+        return cls(
+            params=params, geom=RotorGeometry.from_params(params),
+            gains=LeeGains.from_params(params), sensors=sensors or SensorConfig(),
+            ekf=EKFConfig(), uplink=LinkConfig.from_seconds(uplink_latency_s, loss_prob),
+            downlink=LinkConfig.from_seconds(downlink_latency_s, loss_prob),
+            disturbance_aware=disturbance_aware,
+        )
+
+
+class Scenario(NamedTuple):
+    """What differs between the flights of a batch (every leaf gets a leading batch axis).
+
+    Attributes:
+        field: the wind field (fans padded to a common count across the batch).
+        ref_p, ref_v, ref_a, ref_j: (T, 3) reference sampled at the frame times k * frame_dt.
+        ref_yaw, ref_yaw_rate: (T,).
+        bounds_lo, bounds_hi: (3,) the flight space, m.
+        quadrant_contexts: (4,) context index of each quadrant (see world.context_at); a training
+            flight has the same index four times.
+        p0: (3,) start position (on the ground).
+    """
+
+    field: object
+    ref_p: Float[Array, "T 3"]
+    ref_v: Float[Array, "T 3"]
+    ref_a: Float[Array, "T 3"]
+    ref_j: Float[Array, "T 3"]
+    ref_yaw: Float[Array, " T"]
+    ref_yaw_rate: Float[Array, " T"]
+    bounds_lo: Float[Array, "3"]
+    bounds_hi: Float[Array, "3"]
+    quadrant_contexts: Int[Array, "4"]
+    p0: Float[Array, "3"]
+
+
+class FlightRecord(NamedTuple):
+    """The 50 Hz log of one flight (leading axis: frames).
+
+    Attributes:
+        t: (T,) s. p_w, v_w: true position and velocity. q_wb: true attitude. omega_b: true rate.
+        p_ref: reference position. p_est, v_est: on-board EKF estimate.
+        F_true_w, tau_true_b: aerodynamic disturbance the plant applied, mean over the frame.
+        F_est_w, tau_est_b: the off-board estimate (zeros for the base controller).
+        f_cmd, M_cmd: mean commanded thrust (N) and moment (N m) over the frame.
+        wind_w: wind at the body centre, m/s.
+        context: active context index (from the flight space's quadrant labels).
+        crashed: sticky crash flag; uplink_ok, downlink_ok: packet delivered this frame.
+    """
+
+    t: Float[Array, " T"]
+    p_w: Float[Array, "T 3"]
+    v_w: Float[Array, "T 3"]
+    q_wb: Float[Array, "T 4"]
+    omega_b: Float[Array, "T 3"]
+    p_ref: Float[Array, "T 3"]
+    p_est: Float[Array, "T 3"]
+    v_est: Float[Array, "T 3"]
+    F_true_w: Float[Array, "T 3"]
+    tau_true_b: Float[Array, "T 3"]
+    F_est_w: Float[Array, "T 3"]
+    tau_est_b: Float[Array, "T 3"]
+    f_cmd: Float[Array, " T"]
+    M_cmd: Float[Array, "T 3"]
+    wind_w: Float[Array, "T 3"]
+    context: Int[Array, " T"]
+    crashed: Bool[Array, " T"]
+    uplink_ok: Bool[Array, " T"]
+    downlink_ok: Bool[Array, " T"]

@@ -1,0 +1,67 @@
+"""Chunked rollouts: any flight length reuses one compiled chunk of frames.
+
+The scan length is part of a compiled function's shape, so flying a 11 s hover and a 27 s figure-8
+through one `lax.scan` each would compile twice. Here a flight is cut into chunks of
+`chunk_frames` frames (the reference padded by holding its last row), each chunk is one call of
+the same compiled function, and the carry goes from call to call. A progress callback gets the
+frames done after each chunk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cnmhe.sim._closed_loop import init_carry, run_frames
+from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
+
+_REF_FIELDS = ("ref_p", "ref_v", "ref_a", "ref_j", "ref_yaw", "ref_yaw_rate")
+
+_init_single = eqx.filter_jit(init_carry)
+_run_single = eqx.filter_jit(run_frames)
+_init_batch = eqx.filter_jit(jax.vmap(init_carry, in_axes=(None, None, 0, 0)))
+_run_batch = eqx.filter_jit(jax.vmap(run_frames, in_axes=(None, None, 0, 0, None)))
+
+
+def _slice_refs(sc: Scenario, a: int, b: int, axis: int) -> Scenario:
+    def cut(x):
+        n = x.shape[axis]
+        idx = np.minimum(np.arange(a, b), n - 1)  # past the end: hold the last row
+        return jnp.take(x, idx, axis=axis)
+
+    return sc._replace(**{f: cut(getattr(sc, f)) for f in _REF_FIELDS})
+
+
+def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = False,
+             chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None
+             ) -> FlightRecord:
+    """Fly a scenario (or a batch of them) and return the record as NumPy arrays.
+
+    Args:
+        cfg, estimator: as for `rollout`.
+        sc: one scenario, or a stacked batch (leading flight axis) when `batched`.
+        key: a PRNG key, or a batch of keys (one per flight) when `batched`.
+        chunk_frames: frames per compiled call (the compile is reused for any length).
+        progress: called as progress(frames_done, frames_total) after each chunk.
+    Returns:
+        FlightRecord with NumPy leaves, (T, ...) or (B, T, ...).
+    """
+    axis = 1 if batched else 0
+    n = sc.ref_p.shape[axis]
+    if chunk_frames < 1:
+        raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+    init, run = (_init_batch, _run_batch) if batched else (_init_single, _run_single)
+    carry = init(cfg, estimator, _slice_refs(sc, 0, chunk_frames, axis), key)
+    parts = []
+    for a in range(0, n, chunk_frames):
+        chunk = _slice_refs(sc, a, a + chunk_frames, axis)
+        carry, rec = run(cfg, estimator, chunk, carry, jnp.asarray(a))
+        parts.append(jax.tree.map(np.asarray, rec))
+        if progress is not None:
+            progress(min(a + chunk_frames, n), n)
+    rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts)
+    return jax.tree.map(lambda x: np.take(x, np.arange(n), axis=axis), rec)
