@@ -2,8 +2,9 @@
 
 import os
 
-import cnmhe  # noqa: F401  (enables float64)
 from hypothesis import settings
+
+import cnmhe  # noqa: F401  (enables float64)
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 settings.register_profile("ci", max_examples=40, deadline=None)

@@ -6,6 +6,7 @@ import os
 
 import numpy as np
 import pandas as pd
+import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
@@ -95,15 +96,13 @@ def test_failed_write_leaves_nothing_half_written(tmp_path, log, suffix, monkeyp
     write_log(log, target)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
 
-    def partial_then_fail(self_or_table, where, *a, **k):
+    def partial_then_fail(table, where, *a, **k):
         with open(where, "w") as f:  # write a fragment, as a crash mid-write would
             f.write("t,p_x\n0.0,")
         raise _Boom("disk full")
 
-    if suffix == ".csv":
-        monkeypatch.setattr(pd.DataFrame, "to_csv", partial_then_fail)
-    else:
-        monkeypatch.setattr(pq, "write_table", partial_then_fail)
+    monkeypatch.setattr(pacsv if suffix == ".csv" else pq,
+                        "write_csv" if suffix == ".csv" else "write_table", partial_then_fail)
     changed = log.replace(thrust=np.array(log.thrust) * 1.01)
     with pytest.raises(_Boom):
         write_log(changed, target)
@@ -111,7 +110,7 @@ def test_failed_write_leaves_nothing_half_written(tmp_path, log, suffix, monkeyp
     assert after == before  # old file intact, no temporary files left
     monkeypatch.undo()
     with pytest.raises(_Boom):
-        monkeypatch.setattr(pd.DataFrame, "to_csv", partial_then_fail)
+        monkeypatch.setattr(pacsv, "write_csv", partial_then_fail)
         write_log(log, tmp_path / "new.csv")
     assert not (tmp_path / "new.csv").exists() and not sidecar_path(tmp_path / "new.csv").exists()
 

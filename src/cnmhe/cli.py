@@ -3,7 +3,6 @@ table, reproduce and replay)."""
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -97,22 +96,36 @@ def fly(
     except ValueError as exc:
         _fail(str(exc))
     out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
-    with console.status(f"compiling and flying {trajectory} in environment {env} "
-                        f"({method}) ..."):
-        t0 = time.perf_counter()
-        result = fly_one(m, sc, seed)
-        wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task(f"{trajectory} in env {env} ({method}; the first chunk compiles)",
+                            total=int(sc.ref_p.shape[0]))
+        result = fly_one(m, sc, seed,
+                         progress=lambda done, total: bar.update(task, completed=done))
+    wall = time.perf_counter() - t0
     meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
             "seed": seed, "corner": corner, "wall_s": round(wall, 3)}
     title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
-    from cnmhe.world import environment as get_env
-
-    e = get_env(env)
-    fans = [(f.position_w, f.direction_w) for f in e.fan_list()] if hasattr(e, "fan_list") \
-        else None
+    field = sc.field
+    fans = [(field.fans.position_w[i], field.fans.direction_w[i]) for i in range(field.n_fans)
+            if float(field.fans.outlet_speed[i]) > 0]
     metrics = write_flight(result, out, meta, fans=fans,
                            bounds=(sc.bounds_lo, sc.bounds_hi), title=title)
     _print_metrics(metrics, out)
+
+
+def _progress():
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=console)
 
 
 def _print_metrics(metrics: dict, out: Path) -> None:
@@ -134,4 +147,4 @@ def main():  # pragma: no cover
 if __name__ == "__main__":  # pragma: no cover
     app()
 
-__all__ = ["app", "json"]
+__all__ = ["app"]

@@ -22,7 +22,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import cho_factor, cho_solve
 
 from cnmhe._types import Array, Bool, Float, Scalar, Vec3
 from cnmhe.dynamics import (
@@ -152,22 +151,47 @@ def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: 
     return EKFState(p, v, q, omega, 0.5 * (P + P.T))
 
 
-def _update_block(state: EKFState, r: Vec3, i0: int, std: float, new: Bool[Array, ""]) -> EKFState:
-    """One 3-row update with H = [0 .. I (at columns i0:i0+3) .. 0], applied only when new."""
-    P = state.P
-    Rm = jnp.eye(3) * std**2
-    HP = P[i0:i0 + 3, :]
-    S = HP[:, i0:i0 + 3] + Rm
-    K = cho_solve(cho_factor(S, lower=True), HP).T  # K = P H^T S^-1, by a solve
-    dx = K @ r
-    IKH = jnp.eye(9).at[:, i0:i0 + 3].add(-K)  # I - K H, H a column selector
-    P_new = IKH @ P @ IKH.T + K @ Rm @ K.T  # Joseph form: symmetric and PSD by construction
+def _chol3_solve(S: Float[Array, "3 3"], B: Float[Array, "3 n"]) -> Float[Array, "3 n"]:
+    """S^-1 B for a 3x3 SPD S by an unrolled Cholesky factorisation and two substitutions.
 
+    Written out element by element: a LAPACK call per 3x3 block costs more than the arithmetic
+    at 500 Hz for a batch of drones, and these elementwise ops fuse.
+    """
+    l00 = jnp.sqrt(S[0, 0])
+    l10 = S[1, 0] / l00
+    l20 = S[2, 0] / l00
+    l11 = jnp.sqrt(S[1, 1] - l10 * l10)
+    l21 = (S[2, 1] - l20 * l10) / l11
+    l22 = jnp.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+    y0 = B[0] / l00
+    y1 = (B[1] - l10 * y0) / l11
+    y2 = (B[2] - l20 * y0 - l21 * y1) / l22
+    x2 = y2 / l22
+    x1 = (y1 - l21 * x2) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2) / l00
+    return jnp.stack([x0, x1, x2])
+
+
+def _update_block(state: EKFState, r: Vec3, i0: int, std: float, new: Bool[Array, ""],
+                  reset: bool) -> EKFState:
+    """One 3-row update with H = [0 .. I (at columns i0:i0+3) .. 0], applied only when new.
+
+    Covariance by P - K H P, symmetrised (float64 keeps it positive definite at these sizes; a
+    Joseph form costs four 9x9 products per update at 500 Hz). With `reset`, the error-state
+    reset moves the attitude block to the tangent space at the new nominal attitude.
+    """
+    P = state.P
+    HP = P[i0:i0 + 3, :]
+    S = HP[:, i0:i0 + 3] + jnp.eye(3) * std**2
+    Kt = _chol3_solve(S, HP)  # K^T = S^-1 H P, by a solve
+    dx = Kt.T @ r
+    P_new = P - Kt.T @ HP
     dth = dx[6:9]
     q_new = quat_normalize(quat_mul(state.q_wb, quat_exp(dth)))
-    # Error-state reset: the covariance moves to the tangent space at the new nominal attitude.
-    G = jnp.eye(9).at[6:9, 6:9].add(-0.5 * hat(dth))
-    P_new = G @ P_new @ G.T
+    if reset:
+        A = jnp.eye(3) - 0.5 * hat(dth)
+        P_new = P_new.at[6:9, :].set(A @ P_new[6:9, :])
+        P_new = P_new.at[:, 6:9].set(P_new[:, 6:9] @ A.T)
     cand = EKFState(state.p_w + dx[0:3], state.v_w + dx[3:6], q_new, state.omega_b,
                     0.5 * (P_new + P_new.T))
     return jax.tree_util.tree_map(lambda a, b: jnp.where(new, a, b), cand, state)
@@ -176,10 +200,10 @@ def _update_block(state: EKFState, r: Vec3, i0: int, std: float, new: Bool[Array
 def ekf_update(cfg: EKFConfig, state: EKFState, meas_p: Vec3, meas_v: Vec3,
                meas_q: Float[Array, "4"], new_p, new_v, new_q) -> EKFState:
     """Fuse whichever of position (m), velocity (m/s) and attitude (quaternion) are fresh."""
-    state = _update_block(state, meas_p - state.p_w, 0, cfg.pos_std, new_p)
-    state = _update_block(state, meas_v - state.v_w, 3, cfg.vel_std, new_v)
+    state = _update_block(state, meas_p - state.p_w, 0, cfg.pos_std, new_p, False)
+    state = _update_block(state, meas_v - state.v_w, 3, cfg.vel_std, new_v, False)
     r_q = quat_log(quat_mul(quat_conj(state.q_wb), meas_q))
-    return _update_block(state, r_q, 6, cfg.att_std, new_q)
+    return _update_block(state, r_q, 6, cfg.att_std, new_q, True)
 
 
 def ekf_nav(state: EKFState) -> NavState:

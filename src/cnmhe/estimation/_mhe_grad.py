@@ -16,9 +16,9 @@ window's sensitivity at this window's first point. The P and -P X_bar parts are 
 prior of the paper's Eq. 10 (covariance P^-1, mean X_bar), so they enter there rather than in
 L^xx_0 and L^x theta_0. The lam^T d2f terms come only from omega x J omega; with the costate sign
 flipped they would enter with the wrong sign and the gradient would be silently wrong (a test
-checks this). The LQ problem is solved by `auxiliary_mhe` (Eqs. 10-16) on the model's two
-decoupled 6-state blocks at once (every cross-block second derivative is zero, see
-`_mhe_model.py`), so the linear solves are 6 x 6 and 3 x 3.
+checks this). The LQ problem is solved by `auxiliary_mhe` (Eqs. 10-16) separately on the
+model's three translational chains and its rotational block (every cross second derivative is
+zero, see `_mhe_model.py`), so the factorisations are at most 6 x 6.
 """
 
 import jax
@@ -27,16 +27,20 @@ import jax.numpy as jnp
 from cnmhe._types import Array, Float
 from cnmhe.estimation._mhe_kalman import auxiliary_mhe
 from cnmhe.estimation._mhe_model import (
-    BX,
     ModelParams,
-    as_blocks,
-    block_costate_hessian,
-    block_jacobians,
-    from_blocks,
     measure,
+    merge_noise,
+    merge_state,
+    rot_costate_hessian,
+    rot_jacobians,
+    split_noise,
+    split_state,
+    trans_jacobians,
 )
 from cnmhe.estimation._mhe_solver import MHEWindow
 from cnmhe.estimation._weights import weight_schedule
+
+_diag = jnp.vectorize(jnp.diag, signature="(n)->(n,n)")
 
 
 def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
@@ -58,20 +62,6 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
     dwts = jax.jacfwd(weight_schedule)(theta, horizon, r11, eps)
     u = window.u
 
-    # Per block (leading axis 2): F (N, 6, 6), G (N, 6, 3), lam^T d2f (N, 9, 9).
-    F, G = jax.vmap(block_jacobians, (None, 0, 0, 0, None))(params, x[:-1], u, w, dt)
-    hess = jax.vmap(block_costate_hessian, (None, 0, 0, 0, 0, None))(params, x[:-1], u, w, lam,
-                                                                      dt)
-    F, G, hess = (jnp.moveaxis(t, 1, 0) for t in (F, G, hess))
-
-    mR = window.mask[:, None] * wts.R  # (N+1, 6): the v and omega weights
-    zeros = jnp.zeros(mR.shape[:-1] + (BX // 2,), x.dtype)
-    s = jnp.stack([jnp.concatenate([mR[:, :3], zeros], -1),
-                   jnp.concatenate([mR[:, 3:], zeros], -1)])
-    A = jax.vmap(jax.vmap(jnp.diag))(s).at[:, :-1].add(-hess[:, :, :BX, :BX])
-    B = -hess[:, :, :BX, BX:]
-    D = jax.vmap(jax.vmap(jnp.diag))(as_blocks(wts.Q)) - hess[:, :, BX:, BX:]
-
     # L^x theta (N+1, 12, 25): measurement terms at v and omega, the arrival cost at k = 0.
     r = window.mask[:, None] * (measure(x) - window.y)  # (N+1, 6)
     a_meas = r[:, :, None] * dwts.R  # (N+1, 6, 25) in measurement order [v, omega]
@@ -79,9 +69,32 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
     a = jnp.concatenate([a_meas[:, :3], a_zero, a_meas[:, 3:], a_zero], 1)
     a = a.at[0].add((x[0] - window.xbar)[:, None] * dwts.P)
     b = w[:, :, None] * dwts.Q  # L^w theta (N, 6, 25)
+    a_t, a_r = split_state(a, 1)
+    b_t, b_r = split_noise(b, 1)
+    Xbar_t, Xbar_r = split_state(window.X_bar, 0)
+    cov_t, cov_r = split_state(1.0 / wts.P)
+    Q_t, Q_r = split_noise(wts.Q)
+    mR = window.mask[:, None] * wts.R
+    zero = jnp.zeros_like(mR[:, :3])
 
-    prior_cov = jax.vmap(jnp.diag)(as_blocks(1.0 / wts.P))
-    X, W, Lam = jax.vmap(auxiliary_mhe)(prior_cov, as_blocks(window.X_bar, 0), A, B, D,
-                                        as_blocks(a, 1), as_blocks(b, 1), F, G)
-    X = from_blocks(X, 1)
-    return (X, from_blocks(W, 1), from_blocks(Lam, 1)) if full else X
+    # Translational chains (linear): no second-order terms, L^xw = 0, L^ww = Q.
+    F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
+    A_t = _diag(jnp.stack([mR[:, :3].T, zero.T], -1))
+    B_t = jnp.zeros(G_t.shape[:-2] + (2, 1), x.dtype)
+    aux_t = jax.vmap(auxiliary_mhe, (0, 0, 0, None, 0, 0, 0, None, None))
+    X_t, W_t, L_t = aux_t(_diag(cov_t), Xbar_t, A_t, B_t, Q_t[..., None], a_t, b_t, F_t, G_t)
+
+    # Rotational block: L^zz_k = diag(m R, Q) - d2(lam^T f)/dz2 (the lambda^T d2f term).
+    xr, wr, lr = x[:, 6:], w[:, 3:], lam[:, 6:]
+    F_r, G_r = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
+    hess = jax.vmap(rot_costate_hessian, (None, 0, 0, 0, 0, None))(params, xr[:-1], u, wr, lr,
+                                                                    dt)
+    A_r = _diag(jnp.concatenate([mR[:, 3:], zero], -1)).at[:-1].add(-hess[:, :6, :6])
+    B_r = -hess[:, :6, 6:]
+    D_r = _diag(Q_r) - hess[:, 6:, 6:]
+    X_r, W_r, L_r = auxiliary_mhe(_diag(cov_r), Xbar_r, A_r, B_r, D_r, a_r, b_r, F_r, G_r)
+
+    X = merge_state(X_t, X_r, 1)
+    if not full:
+        return X
+    return X, merge_noise(W_t, W_r, 1), merge_state(L_t, L_r, 1)

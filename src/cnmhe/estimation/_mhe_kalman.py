@@ -25,15 +25,18 @@ gives Lam_{k-1}, the one in W_k gives W_k.) c_k = 0 in the auxiliary MHE of the 
 `smoother_diag` is the Gauss-Newton case: A_k diagonal and nonzero only at the measured states,
 B = 0, D diagonal; each update then folds in one measured state at a time (rank-one updates:
 no factorisation at all). `auxiliary_mhe` is the general case with dense A, B, D and a matrix
-right-hand side (the 25 columns of d/dtheta); it uses LU solves, never an inverse.
-Both work for any state size n and noise size p; the MHE calls them on its two 6-state blocks
-(vmapped over the block axis).
+right-hand side (the 25 columns of d/dtheta). Its update computes the paper's
+C = (I - P S)^-1 P in the equivalent symmetric form C = U (I + U^T M U)^-1 U^T, with M = -S
+and P = U U^T, by two Cholesky factorisations and triangular solves (no inverse), and
+X^KF = (I + C S) Xhat + C T = Xhat + C (T - M Xhat). Both work for any state and noise sizes;
+the MHE calls them on its translational chains and its rotational block.
 """
 
 import jax
 import jax.numpy as jnp
 
 from cnmhe._types import Array, Float
+from cnmhe.estimation._mhe_linalg import cholesky, mm, mT, mv, solve_lower, spd_solve
 
 
 def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
@@ -54,16 +57,16 @@ def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
             cj = Pk[:, j]
             den = 1.0 + sk[j] * cj[j]
             Xh = Xh - cj * ((sk[j] * Xh[j] + ak[j]) / den)
-            Pk = Pk - (sk[j] / den) * jnp.outer(cj, cj)
+            Pk = Pk - (sk[j] / den) * (cj[:, None] * cj[None, :])
         return Xh, Pk
 
     def forward(carry, inp):
         Xh, Pk = carry
         sk, ak, Fk, Gk, dk, bk, ck = inp
         Xkf, Ck = update(Xh, Pk, sk, ak)
-        Xh_next = Fk @ Xkf - Gk @ (bk / dk) + ck
-        P_next = Fk @ Ck @ Fk.T + (Gk / dk) @ Gk.T
-        return (Xh_next, 0.5 * (P_next + P_next.T)), (Xkf, Ck)
+        Xh_next = mv(Fk, Xkf) - mv(Gk, bk / dk) + ck
+        P_next = mm(mm(Fk, Ck), mT(Fk)) + mm(Gk / dk, mT(Gk))
+        return (Xh_next, 0.5 * (P_next + mT(P_next))), (Xkf, Ck)
 
     (Xh_N, P_N), (Xkf, C) = jax.lax.scan(
         forward, (xbar, jnp.diag(prior_cov)), (s[:-1], a[:-1], F, G, d, b, c))
@@ -71,14 +74,14 @@ def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
 
     def backward(lam, inp):
         Xkf_k, Ck, Fk, sk, ak = inp
-        Ft_lam = Fk.T @ lam
-        Xk = Xkf_k + Ck @ Ft_lam
+        Ft_lam = mv(mT(Fk), lam)
+        Xk = Xkf_k + mv(Ck, Ft_lam)
         return Ft_lam - sk * Xk - ak, (Xk, lam)
 
     lam_last = -s[-1] * Xkf_N - a[-1]
     _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, F, s[:-1], a[:-1]), reverse=True)
     X = jnp.concatenate([X, Xkf_N[None]], 0)
-    W = (jnp.einsum("kxw,kx->kw", G, Lam) - b) / d
+    W = (mv(mT(G), Lam) - b) / d
     return X, W, Lam
 
 
@@ -94,46 +97,45 @@ def auxiliary_mhe(prior_cov: Float[Array, "nx nx"], Xbar: Float[Array, "nx m"],
     nx = F.shape[-1]
     eye = jnp.eye(nx, dtype=F.dtype)
 
-    def reduce(Ak, Bk, Dk, ak, bk, Fk, Gk):
-        # One LU of L^ww for the three right-hand sides D^-1 [B^T, b, G^T].
-        Z = jnp.linalg.solve(Dk, jnp.concatenate([Bk.T, bk, Gk.T], 1))
-        DB, Db, DG = Z[:, :nx], Z[:, nx:-nx], Z[:, -nx:]
-        S = Bk @ DB - Ak
-        T = Bk @ Db - ak
-        Fbar = Fk - Gk @ DB
-        noise = Gk @ DG
-        return S, T, Fbar, Gk @ Db, 0.5 * (noise + noise.T)
-
-    S, T, Fbar, offset, noise = jax.vmap(reduce)(A[:-1], B, D, a[:-1], b, F, G)
+    # D^-1 [B^T, b, G^T] by one Cholesky of L^ww per step (symmetric positive definite at a
+    # minimum: Q_k plus a small second-order term).
+    Z = spd_solve(D, jnp.concatenate([mT(B), b, mT(G)], -1))
+    DB, Db, DG = Z[..., :nx], Z[..., nx:-nx], Z[..., -nx:]
+    S = mm(B, DB) - A[:-1]
+    T = mm(B, Db) - a[:-1]
+    Fbar = F - mm(G, DB)
+    offset = mm(G, Db)
+    noise = mm(G, DG)
+    noise = 0.5 * (noise + mT(noise))
     S_N, T_N = -A[-1], -a[-1]
 
     def update(Xh, Pk, Sk, Tk):
-        # (C, X^KF) = (I - P S)^-1 [P, Xhat + P T]: one LU for both (Eqs. 13-14).
-        Z = jnp.linalg.solve(eye - Pk @ Sk, jnp.concatenate([Pk, Xh + Pk @ Tk], 1))
-        Ck = Z[:, :nx]
-        return Z[:, nx:], 0.5 * (Ck + Ck.T)
+        # Eqs. 13-14 in symmetric form: C = (I - P S)^-1 P = U K^-1 U^T, K = I + U^T M U.
+        M = -0.5 * (Sk + mT(Sk))
+        U = cholesky(Pk)
+        L = cholesky(eye + mm(mm(mT(U), M), U))
+        Vt = solve_lower(L, mT(U))  # V = U L^-T, so C = V V^T
+        Ck = mm(mT(Vt), Vt)
+        return Xh + mm(Ck, Tk - mm(M, Xh)), Ck
 
     def forward(carry, inp):
         Xh, Pk = carry
         Sk, Tk, Fb, off, nz = inp
         Xkf, Ck = update(Xh, Pk, Sk, Tk)
-        return (Fb @ Xkf - off, Fb @ Ck @ Fb.T + nz), (Xkf, Ck)  # Eqs. 11-12
+        P_next = mm(mm(Fb, Ck), mT(Fb)) + nz  # Eq. 12
+        return (mm(Fb, Xkf) - off, 0.5 * (P_next + mT(P_next))), (Xkf, Ck)  # Eq. 11
 
     (Xh_N, P_N), (Xkf, C) = jax.lax.scan(forward, (Xbar, prior_cov), (S, T, Fbar, offset, noise))
     Xkf_N, _ = update(Xh_N, P_N, S_N, T_N)
 
     def backward(lam, inp):
         Xkf_k, Ck, Fb, Sk, Tk = inp
-        Ft_lam = Fb.T @ lam
-        Xk = Xkf_k + Ck @ Ft_lam  # Eq. 16
-        return Ft_lam + Sk @ Xk + Tk, (Xk, lam)  # Eq. 15
+        Ft_lam = mm(mT(Fb), lam)
+        Xk = Xkf_k + mm(Ck, Ft_lam)  # Eq. 16
+        return Ft_lam + mm(Sk, Xk) + Tk, (Xk, lam)  # Eq. 15
 
-    lam_last = S_N @ Xkf_N + T_N
+    lam_last = mm(S_N, Xkf_N) + T_N
     _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, Fbar, S, T), reverse=True)
     X = jnp.concatenate([X, Xkf_N[None]], 0)
-
-    def w_of(Dk, Bk, bk, Gk, Xk, Lk):
-        return jnp.linalg.solve(Dk, Gk.T @ Lk - Bk.T @ Xk - bk)
-
-    W = jax.vmap(w_of)(D, B, b, G, X[:-1], Lam)
+    W = mm(DG, Lam) - mm(DB, X[:-1]) - Db  # D^-1 (G^T Lam - B^T X - b)
     return X, W, Lam

@@ -13,12 +13,12 @@ One RK4 step per sample with inputs and noise held over the step (Eq. 2). The me
 linear, y = H x = [v_w, omega_b]. Only omega x J omega is nonlinear, so the translational half is
 exactly linear and the Gauss-Newton solver converges in a few iterations.
 
-The model is block diagonal: the translational block (v_w, d_f; noise w_f) and the rotational
-block (omega_b, d_t; noise w_t) do not interact, because thrust, moment and attitude are known
-inputs. Every cross block of df/dx, df/dw and d2f is exactly zero, so the solver and the gradient
-run their recursions on two decoupled 6-state blocks at once (`as_blocks`), which is exact and
-eight times cheaper than the 12-state matrices. The translational block is linear with constant
-Jacobians; only the rotational one needs autodiff.
+The model decouples exactly, because thrust, moment and attitude are known inputs: three
+translational chains (v_i, d_f,i; noise w_f,i), one per world axis, each linear with the same
+constant Jacobians, and one rotational block (omega_b, d_t; noise w_t), the only nonlinear part.
+Every cross term of df/dx, df/dw and d2f between them is zero, and the weights are diagonal, so
+the solver and the gradient run their recursions on 2-state and 6-state blocks (`split_state`)
+instead of 12-state matrices: exact, and much cheaper.
 
 A transition also carries an `active` weight a in {0, 1}: x_next = x + a (rk4(x) - x). An inactive
 transition is the identity; it pads the window before it has filled (see `_mhe.py`).
@@ -33,7 +33,7 @@ from cnmhe._types import Array, Float
 from cnmhe.dynamics import GRAVITY, VehicleParams
 
 NX, NW, NY = 12, 6, 6
-NB, BX, BW = 2, 6, 3  # blocks, states and noises per block: [v, d_f | omega, d_t]
+TRANS = ((0, 3), (1, 4), (2, 5))  # (v_i, d_f,i) of each translational chain
 IV, IDF, IW, IDT = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 # Indices of the measured states (v, omega) inside x: H selects them.
 MEASURED = (0, 1, 2, 6, 7, 8)
@@ -99,54 +99,83 @@ def step(params: ModelParams, x: Float[Array, "12"], u: TransitionInputs, w: Flo
     return x + u.active * (x_rk4 - x)
 
 
-def _rot_step(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
-              wt: Float[Array, "3"], dt: float) -> Float[Array, "6"]:
-    """The rotational block of `step`: z = (omega_b, d_t), noise w_t."""
-    x = jnp.zeros(NX, z.dtype).at[6:].set(z)
-    w = jnp.zeros(NW, z.dtype).at[3:].set(wt)
-    return step(params, x, u, w, dt)[6:]
+def rot_step(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
+             wt: Float[Array, "3"], dt: float) -> Float[Array, "6"]:
+    """The rotational block of `step`: z = (omega_b, d_t), noise w_t (the same RK4)."""
+    J = params.inertia
+
+    def rhs(z):
+        om = z[:3]
+        return jnp.concatenate([(u.M_b + z[3:] - jnp.cross(om, J * om)) / J, wt])
+
+    k1 = rhs(z)
+    k2 = rhs(z + 0.5 * dt * k1)
+    k3 = rhs(z + 0.5 * dt * k2)
+    k4 = rhs(z + dt * k3)
+    return z + u.active * ((dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
 
 
-def block_jacobians(params: ModelParams, x: Float[Array, "12"], u: TransitionInputs,
-                    w: Float[Array, "6"], dt: float
-                    ) -> tuple[Float[Array, "2 6 6"], Float[Array, "2 6 3"]]:
-    """The diagonal blocks of F and G: translational in closed form, rotational by autodiff.
+def trans_jacobians(params: ModelParams, active: Float[Array, ""], dt: float
+                    ) -> tuple[Float[Array, "2 2"], Float[Array, "2 1"]]:
+    """F (2, 2), G (2, 1) of every translational chain (v_i, d_f,i), in closed form.
 
-    RK4 is exact on the translational block (v' is affine in d_f, d_f' = w_f):
+    RK4 is exact here (v' is affine in d_f, d_f' = w_f):
     v+ = v + dt (f R e3 / m - g e3 + d_f / m) + dt^2 / (2 m) w_f,  d_f+ = d_f + dt w_f.
     """
-    a = u.active
-    eye3 = jnp.eye(3, dtype=x.dtype)
-    zero3 = jnp.zeros((3, 3), x.dtype)
-    F_t = jnp.block([[eye3, (a * dt / params.mass) * eye3], [zero3, eye3]])
-    G_t = jnp.concatenate([(a * dt * dt / (2 * params.mass)) * eye3, (a * dt) * eye3])
-    F_r, G_r = jax.jacfwd(_rot_step, argnums=(1, 3))(params, x[6:], u, w[3:], dt)
-    return jnp.stack([F_t, F_r]), jnp.stack([G_t, G_r])
+    h = active * dt
+    F = jnp.stack([jnp.stack([1.0 + 0 * h, h / params.mass]), jnp.stack([0 * h, 1.0 + 0 * h])])
+    G = jnp.stack([h * dt / (2.0 * params.mass), h])[:, None]
+    return F, G
 
 
-def block_costate_hessian(params: ModelParams, x: Float[Array, "12"], u: TransitionInputs,
-                          w: Float[Array, "6"], lam: Float[Array, "12"], dt: float
-                          ) -> Float[Array, "2 9 9"]:
-    """d2(lam^T f)/dz2 per block, z = (block states, block noises); zero for the linear block."""
-    def lam_f(z):
-        return lam[6:] @ _rot_step(params, z[:BX], u, z[BX:], dt)
-
-    h_r = jax.hessian(lam_f)(jnp.concatenate([x[6:], w[3:]]))
-    return jnp.stack([jnp.zeros_like(h_r), h_r])
+def rot_jacobians(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
+                  wt: Float[Array, "3"], dt: float
+                  ) -> tuple[Float[Array, "6 6"], Float[Array, "6 3"]]:
+    """F (6, 6), G (6, 3) of the rotational block by forward-mode autodiff (9 tangents)."""
+    return jax.jacfwd(rot_step, argnums=(1, 3))(params, z, u, wt, dt)
 
 
-def as_blocks(a: Array, axis: int = -1) -> Array:
-    """Split a state (12) or noise (6) axis into the two blocks; the block axis comes first."""
+def rot_costate_hessian(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
+                        wt: Float[Array, "3"], lam: Float[Array, "6"], dt: float
+                        ) -> Float[Array, "9 9"]:
+    """d2(lam^T f_rot)/dzeta2, zeta = (omega_b, d_t, w_t): the only nonzero lambda^T d2f."""
+    def lam_f(zeta):
+        return lam @ rot_step(params, zeta[:6], u, zeta[6:], dt)
+
+    return jax.hessian(lam_f)(jnp.concatenate([z, wt]))
+
+
+def split_state(a: Array, axis: int = -1) -> tuple[Array, Array]:
+    """A state axis (12) -> (translational (3, ..., 2, ...), rotational (..., 6, ...)).
+
+    The chains' axis comes first; inside a chain the order is (v_i, d_f,i).
+    """
     axis = axis % a.ndim
-    a = a.reshape(a.shape[:axis] + (NB, a.shape[axis] // NB) + a.shape[axis + 1:])
-    return jnp.moveaxis(a, axis, 0)
+    t = jnp.moveaxis(jnp.take(a, jnp.array(TRANS), axis=axis), axis, 0)
+    return t, jax.lax.slice_in_dim(a, 6, 12, axis=axis)
 
 
-def from_blocks(a: Array, axis: int = -1) -> Array:
-    """Inverse of `as_blocks`: merge the leading block axis back into `axis` (of the result)."""
-    axis = axis % (a.ndim - 1)
-    a = jnp.moveaxis(a, 0, axis)
-    return a.reshape(a.shape[:axis] + (-1,) + a.shape[axis + 2:])
+def merge_state(t: Array, r: Array, axis: int = -1) -> Array:
+    """Inverse of `split_state`."""
+    axis = axis % r.ndim
+    t = jnp.moveaxis(t, 0, axis)  # (..., 3, 2, ...): chain i, component (v, d_f)
+    t = jnp.swapaxes(t, axis, axis + 1)  # (..., 2, 3, ...) = [v_x v_y v_z | d_f ...]
+    t = t.reshape(t.shape[:axis] + (6,) + t.shape[axis + 2:])
+    return jnp.concatenate([t, r], axis)
+
+
+def split_noise(a: Array, axis: int = -1) -> tuple[Array, Array]:
+    """A noise axis (6) -> (translational (3, ..., 1, ...), rotational (..., 3, ...))."""
+    axis = axis % a.ndim
+    t = jnp.moveaxis(jax.lax.slice_in_dim(a, 0, 3, axis=axis), axis, 0)
+    return jnp.expand_dims(t, axis + 1), jax.lax.slice_in_dim(a, 3, 6, axis=axis)
+
+
+def merge_noise(t: Array, r: Array, axis: int = -1) -> Array:
+    """Inverse of `split_noise`."""
+    axis = axis % r.ndim
+    t = jnp.moveaxis(jnp.squeeze(t, axis + 1), 0, axis)
+    return jnp.concatenate([t, r], axis)
 
 
 def step_jacobians(params: ModelParams, x: Float[Array, "12"], u: TransitionInputs,

@@ -15,8 +15,11 @@ L_k = J_k - lam_k^T f_k + lam_{k-1}^T x_k). The gradient (`_mhe_grad.py`) relies
 
 Each Gauss-Newton iteration linearises f at the current (x, w) (multiple shooting: the defects
 c_k = f(x_k, w_k) - x_{k+1} are allowed and closed by the step), keeps the cost exact (it is
-quadratic) and solves the linear-quadratic step by `smoother_diag`. The only nonlinearity is
-omega x J omega, so a warm-started window converges to float64 precision in 2-4 iterations.
+quadratic) and solves the linear-quadratic step by `smoother_diag`. The problem splits exactly
+into three linear translational chains and one rotational block (see `_mhe_model.py`): the
+chains are solved once (one step is exact for a linear-quadratic problem), the rotational block
+by the Gauss-Newton iterations. The only nonlinearity is omega x J omega, so a warm-started
+window converges to float64 precision in 2-3 iterations.
 The solver runs a fixed number of iterations (static) and reports the step history and the KKT
 residual; it never raises or loops on data.
 """
@@ -27,17 +30,20 @@ import jax
 import jax.numpy as jnp
 
 from cnmhe._types import Array, Float
+from cnmhe.dynamics import GRAVITY
 from cnmhe.estimation._mhe_kalman import smoother_diag
 from cnmhe.estimation._mhe_model import (
-    BX,
-    NX,
     ModelParams,
     TransitionInputs,
-    as_blocks,
-    block_jacobians,
-    from_blocks,
     measure,
+    merge_noise,
+    merge_state,
+    rot_jacobians,
+    rot_step,
+    split_noise,
+    split_state,
     step,
+    trans_jacobians,
 )
 from cnmhe.estimation._weights import MHEWeights
 
@@ -105,24 +111,52 @@ def kkt_residual(params: ModelParams, dt: float, window: MHEWindow, weights: MHE
                        jnp.max(jnp.abs(xn - x[1:])))
 
 
-def gauss_newton_step(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
-                      x: Float[Array, "n1 12"], w: Float[Array, "n 6"]):
-    """One Gauss-Newton step from (x, w), both blocks at once. Returns (x_new, w_new, lam)."""
-    F, G = jax.vmap(block_jacobians, (None, 0, 0, 0, None))(params, x[:-1], window.u, w, dt)
-    xn = jax.vmap(step, (None, 0, 0, 0, None))(params, x[:-1], window.u, w, dt)
-    mR = window.mask[:, None] * weights.R  # (N+1, 6) = [v | omega] weights
+def _smoother_inputs(params, dt, window, weights, x, w):
+    """Split the window's data into the translational chains and the rotational block."""
+    mR = window.mask[:, None] * weights.R
     r = measure(x) - window.y
-    zeros = jnp.zeros(mR.shape[:-1] + (3,), x.dtype)
-    # Per block: measured states first (v or omega), then the disturbance (d_f or d_t).
-    s = jnp.stack([jnp.concatenate([mR[:, :3], zeros], -1),
-                   jnp.concatenate([mR[:, 3:], zeros], -1)])
-    a = jnp.stack([jnp.concatenate([mR[:, :3] * r[:, :3], zeros], -1),
-                   jnp.concatenate([mR[:, 3:] * r[:, 3:], zeros], -1)])
-    solve = jax.vmap(smoother_diag, (0, 0, 0, 0, 1, 1, 0, 0, 0, None))
-    dx, dw, lam = solve(as_blocks(1.0 / weights.P), as_blocks(window.xbar - x[0]), s, a, F, G,
-                        as_blocks(weights.Q), as_blocks(weights.Q * w), as_blocks(xn - x[1:]),
-                        tuple(range(BX // 2)))
-    return x + from_blocks(dx), w + from_blocks(dw), from_blocks(lam)
+    zero = jnp.zeros_like(mR)
+    xt, xr = split_state(x)
+    wt, wr = split_noise(w)
+    Qt, Qr = split_noise(weights.Q)
+    Pt, Pr = split_state(1.0 / weights.P)
+    et, er = split_state(window.xbar - x[0])
+    # Chains: s, a of (v_i, d_f,i); block: of (omega, d_t). Measured states come first.
+    s_t = jnp.stack([mR[:, :3].T, zero[:, :3].T], -1)
+    a_t = jnp.stack([(mR * r)[:, :3].T, zero[:, :3].T], -1)
+    s_r = jnp.concatenate([mR[:, 3:], zero[:, 3:]], -1)
+    a_r = jnp.concatenate([(mR * r)[:, 3:], zero[:, 3:]], -1)
+    return (xt, wt, Qt, Pt, et, s_t, a_t), (xr, wr, Qr, Pr, er, s_r, a_r)
+
+
+def _trans_step(params: ModelParams, dt: float, u: TransitionInputs, xt, wt):
+    """The chains' transitions (3, N, 2) from (3, N, 2) states and (3, N, 1) noises (exact)."""
+    h = u.active * dt
+    acc = u.f[:, None] * u.R_wb[:, :, 2] / params.mass - jnp.array([0.0, 0.0, GRAVITY])  # (N, 3)
+    v, df = xt[..., 0], xt[..., 1]
+    v_next = v + h * (acc.T + df / params.mass) + h * dt / (2.0 * params.mass) * wt[..., 0]
+    return jnp.stack([v_next, df + h * wt[..., 0]], -1)
+
+
+def gauss_newton_trans(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
+                       x: Float[Array, "n1 12"], w: Float[Array, "n 6"]):
+    """Exact solution of the translational chains from (x, w): (xt, wt, lam_t), chains first."""
+    (xt, wt, Qt, Pt, et, s_t, a_t), _ = _smoother_inputs(params, dt, window, weights, x, w)
+    F, G = jax.vmap(trans_jacobians, (None, 0, None))(params, window.u.active, dt)
+    c = _trans_step(params, dt, window.u, xt[:, :-1], wt) - xt[:, 1:]
+    solve = jax.vmap(smoother_diag, (0, 0, 0, 0, None, None, 0, 0, 0, None))
+    dx, dw, lam = solve(Pt, et, s_t, a_t, F, G, Qt, Qt * wt, c, (0,))
+    return xt + dx, wt + dw, lam
+
+
+def gauss_newton_rot(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
+                     x: Float[Array, "n1 12"], w: Float[Array, "n 6"]):
+    """One Gauss-Newton step of the rotational block from (x, w): (xr, wr, lam_r)."""
+    _, (xr, wr, Qr, Pr, er, s_r, a_r) = _smoother_inputs(params, dt, window, weights, x, w)
+    F, G = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], window.u, wr, dt)
+    xn = jax.vmap(rot_step, (None, 0, 0, 0, None))(params, xr[:-1], window.u, wr, dt)
+    dx, dw, lam = smoother_diag(Pr, er, s_r, a_r, F, G, Qr, Qr * wr, xn - xr[1:], (0, 1, 2))
+    return xr + dx, wr + dw, lam
 
 
 def solve_window(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
@@ -139,14 +173,24 @@ def solve_window(params: ModelParams, dt: float, window: MHEWindow, weights: MHE
             for a warm start); it need not satisfy the dynamics.
         iterations: number of Gauss-Newton steps.
     """
+    xt, wt, lam_t = gauss_newton_trans(params, dt, window, weights, x_init, w_init)
+
     def body(carry, _):
         x, w, _lam = carry
-        x_new, w_new, lam = gauss_newton_step(params, dt, window, weights, x, w)
+        xr, wr, lam_r = gauss_newton_rot(params, dt, window, weights, x, w)
+        x_new = x.at[:, 6:].set(xr)
+        w_new = w.at[:, 3:].set(wr)
         size = jnp.maximum(jnp.max(jnp.abs(x_new - x)), jnp.max(jnp.abs(w_new - w)))
-        return (x_new, w_new, lam), size
+        return (x_new, w_new, lam_r), size
 
-    lam0 = jnp.zeros((w_init.shape[0], NX), x_init.dtype)
-    (x, w, lam), steps = jax.lax.scan(body, (x_init, w_init, lam0), None, length=iterations)
+    # The chains' exact solution enters before the first iteration (its step is counted there).
+    x0 = merge_state(xt, split_state(x_init)[1])
+    w0 = merge_noise(wt, split_noise(w_init)[1])
+    lam0 = jnp.zeros((w_init.shape[0], 6), x_init.dtype)
+    (x, w, lam_r), steps = jax.lax.scan(body, (x0, w0, lam0), None, length=iterations)
+    first = jnp.maximum(jnp.max(jnp.abs(x0 - x_init)), jnp.max(jnp.abs(w0 - w_init)))
+    steps = steps.at[0].max(first)
+    lam = merge_state(lam_t, lam_r)
     kkt = kkt_residual(params, dt, window, weights, x, w, lam)
     r = window.mask[:, None] * weights.R * (measure(x) - window.y)
     scale = jnp.max(jnp.stack([jnp.max(jnp.abs(weights.P * (x[0] - window.xbar))),

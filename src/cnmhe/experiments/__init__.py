@@ -1,7 +1,7 @@
 """Methods, flights, metrics and the evaluation grid."""
 
-from cnmhe.experiments._metrics import ape, flight_metrics, mean_interval
 from cnmhe.experiments._methods import METHODS, Method, base_method, check_method
+from cnmhe.experiments._metrics import ape, flight_metrics, mean_interval
 
 __all__ = ["METHODS", "Method", "ape", "base_method", "check_method", "flight_metrics",
            "mean_interval"]

@@ -8,14 +8,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import jax
-import numpy as np
 
-from cnmhe.experiments._metrics import flight_metrics
 from cnmhe.experiments._methods import Method
+from cnmhe.experiments._metrics import flight_metrics
 from cnmhe.io._records import write_record
-from cnmhe.sim import LoopConfig, Scenario, simulate
+from cnmhe.sim import LoopConfig, Scenario, sim_key, sim_keys, simulate
 from cnmhe.world import CONTEXTS
-
 
 
 @dataclass
@@ -32,7 +30,7 @@ def fly(method: Method, sc: Scenario, seed: int = 0, cfg: LoopConfig | None = No
         progress=None) -> FlightResult:
     """One flight; compiled once per (method structure, fan count) and reused."""
     cfg = cfg or loop_config(method)
-    rec = simulate(cfg, method.estimator, sc, jax.random.key(seed), progress=progress)
+    rec = simulate(cfg, method.estimator, sc, sim_key(seed), progress=progress)
     names = [c.name for c in CONTEXTS]
     return FlightResult(rec, flight_metrics(rec, has_estimate=method.has_estimate,
                                             context_names=names))
@@ -42,7 +40,7 @@ def fly_batch(method: Method, sc: Scenario, seeds, cfg: LoopConfig | None = None
               progress=None):
     """A batch of flights (scenario leaves with a leading flight axis, one seed each)."""
     cfg = cfg or loop_config(method)
-    keys = jax.vmap(jax.random.key)(np.asarray(seeds))
+    keys = sim_keys(seeds)
     rec = simulate(cfg, method.estimator, sc, keys, batched=True, progress=progress)
     names = [c.name for c in CONTEXTS]
     out = []

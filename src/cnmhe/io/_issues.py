@@ -97,7 +97,7 @@ class ValidationConfig:
                              "0 < low < 1 < high")
 
 
-class _Report:
+class IssueCollector:
     """Collects issues as '<file>: column 'c', row r (t = .. s): what. Fix: ..'."""
 
     def __init__(self, source: str, t: np.ndarray | None):

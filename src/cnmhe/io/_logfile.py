@@ -14,6 +14,7 @@ from typing import Literal
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 
 from cnmhe.io import _schema as S
@@ -79,17 +80,16 @@ def write_log(log: S.FlightLog, path: str | os.PathLike,
     validate_log(log, source=str(path), config=config)
     cols = log.columns(attitude)
     meta_json = json.dumps(log.meta.as_dict(), indent=2, sort_keys=True)
+    table = pa.table({c: (pa.array(v.astype(str)) if c == S.CONTEXT
+                          else pa.array(v.astype(np.int8)) if fmt == "csv" and c == S.VALID
+                          else pa.array(v)) for c, v in cols.items()})
     if fmt == "csv":
-        frame = pd.DataFrame({c: (v.astype(np.int8) if c == S.VALID else v)
-                              for c, v in cols.items()})
         with atomic_paths([path, sidecar_path(path)]) as (tmp, tmp_meta):
-            # pandas writes floats with repr() (the shortest string that reads back exactly) and
-            # its default parser reads them back exactly; the round-trip test checks both.
-            frame.to_csv(tmp, index=False, na_rep="nan")
+            # Arrow writes each float as the shortest string that reads back exactly (NaN as
+            # "nan"); the round-trip test checks it bit for bit.
+            pacsv.write_csv(table, tmp, pacsv.WriteOptions(quoting_style="needed"))
             tmp_meta.write_text(meta_json + "\n", encoding="utf-8")
     else:
-        table = pa.table({c: (pa.array(v.astype(str)) if c == S.CONTEXT else pa.array(v))
-                          for c, v in cols.items()})
         table = table.replace_schema_metadata({META_KEY: meta_json.encode("utf-8")})
         with atomic_paths([path]) as (tmp,):
             pq.write_table(table, tmp)
@@ -121,11 +121,15 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
         mapped = values.map(lambda v: {"true": 1, "false": 0}.get(str(v).strip().lower(), v))
         num = pd.to_numeric(mapped, errors="coerce").to_numpy(float)
         bad = ~np.isin(num, (0.0, 1.0))
+    elif pd.api.types.is_numeric_dtype(values):
+        num, bad = values.to_numpy(float), np.zeros(len(values), bool)
     else:
         num = pd.to_numeric(values, errors="coerce").to_numpy(float)
         # A text cell becomes NaN under coercion; report it instead of silently dropping it.
-        bad = np.isnan(num) & values.notna().to_numpy() & ~values.astype(str).str.strip(
-            ).str.lower().isin(["nan", ""]).to_numpy()
+        bad = np.isnan(num) & values.notna().to_numpy()
+        if bad.any():
+            text = values[bad].astype(str).str.strip().str.lower()
+            bad[bad] = ~text.isin(["nan", ""]).to_numpy()
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
         issues.append(LogIssue("not_numeric", "error", f"{source}: column '{name}', row {row}: "

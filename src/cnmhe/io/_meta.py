@@ -175,7 +175,9 @@ class LogMeta:
         if missing:
             raise ValueError(f"metadata is missing {missing}; add mass (kg), inertia (3 or 3x3, "
                              "kg m^2) and context (label, 'unknown' if none)")
-        frames = d.get("frames", FRAMES)
+        frames = d.get("frames") or FRAMES
+        if not isinstance(frames, Mapping):
+            raise ValueError(f"metadata frames must be an object like {FRAMES}, got {frames!r}")
         bad = {k: frames.get(k) for k in FRAMES if frames.get(k) != FRAMES[k]}
         if bad:
             raise ValueError(f"metadata frames {bad} differ from the stored-log convention "

@@ -155,7 +155,7 @@ class FlightLog:
         """(T, 3) residual (disturbance) force in the world frame, N, or None if unavailable.
 
         The residual is what the model m a_w = f R e3 - m g e3 + F_res leaves unexplained
-        (the paper's F_d, the MHE's target):
+        (d_f of the NeuroMHE model v' = -g e3 + (f R e3 + d_f) / m, the MHE's target):
         - "measured": the F_res columns.
         - "imu": F_res = m R a_spec_b - f R e3, since m R a_spec_b is the total
           non-gravitational force for a body specific-force accelerometer.

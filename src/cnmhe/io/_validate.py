@@ -17,11 +17,11 @@ import numpy as np
 from cnmhe.dynamics import GRAVITY
 from cnmhe.io import _schema as S
 from cnmhe.io._issues import (
+    IssueCollector,
     LogIssue,
     LogValidationError,
     LogValidationWarning,
     ValidationConfig,
-    _Report,
     raise_for_issues,
 )
 from cnmhe.io._meta import LogMeta
@@ -48,7 +48,7 @@ def check_columns(cols: Mapping[str, np.ndarray], meta: LogMeta | None, source: 
     """
     cfg = config or ValidationConfig()
     t = np.asarray(cols[S.TIME], float) if S.TIME in cols else None
-    rep = _Report(source, t)
+    rep = IssueCollector(source, t)
     for c in cols:
         if c not in S.KNOWN:
             rep.add("unknown_column", "warning", "not a schema column, ignored",
@@ -94,20 +94,19 @@ def _check_missing(cols, meta, rep):
         if len(missing) == len(S.MOTORS):
             rep.add("missing_column", "error", "missing (and no motor_1 .. motor_4)", fix,
                     column=S.THRUST)
-        for c in missing if len(missing) < len(S.MOTORS) else ():
-            rep.add("missing_column", "error", "missing (motor group incomplete, no thrust)",
-                    fix, column=c)
+        elif missing:
+            for c in missing:
+                rep.add("missing_column", "error", "missing (motor group incomplete, no "
+                        "thrust)", fix, column=c)
+        elif meta is not None and meta.thrust_map is None:
+            rep.add("missing_metadata", "error", "motor commands without a thrust map",
+                    "add thrust_map {'a', 'b', 'c0', 'command_max'} (F = a c^2 + b c + c0 per "
+                    "motor) to the metadata, or give a thrust column", column="motor_1")
     for group in (S.MOMENT, S.RESIDUAL, S.ACCEL, *((S.MOTORS,) if S.THRUST in cols else ())):
         have = [c for c in group if c in cols]
         if have and len(have) < len(group):
             rep.add("partial_group", "warning", f"only {have} of {list(group)} present; the "
                     "group is ignored", "give all of its columns or none", column=have[0])
-    if S.THRUST not in cols:
-        missing = [c for c in S.MOTORS if c not in cols]
-        if not missing and meta is not None and meta.thrust_map is None:
-            rep.add("missing_metadata", "error", "motor commands without a thrust map",
-                    "add thrust_map {'a', 'b', 'c0', 'command_max'} (F = a c^2 + b c + c0 per "
-                    "motor) to the metadata, or give a thrust column", column="motor_1")
 
 
 def _check_time(t, cfg, rep):
@@ -226,7 +225,7 @@ def _check_units(cols, meta, cfg, rep):
 def check_angles(angles: np.ndarray, column: str, source: str, t: np.ndarray | None = None,
                  config: ValidationConfig | None = None) -> list[LogIssue]:
     """Issues for Euler angles said to be in rad that look like degrees (|angle| > 2 pi)."""
-    rep = _Report(source, t)
+    rep = IssueCollector(source, t)
     limit = (config or ValidationConfig()).angle_limit_rad
     _check_range({column: angles}, (column,), limit, "which looks like degrees",
                  "declare the angle unit as degrees (angle_unit='deg')", "units_angle", rep)

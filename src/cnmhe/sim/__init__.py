@@ -4,21 +4,37 @@ from cnmhe.sim._closed_loop import LoopCarry, init_carry, make_rollout, rollout,
 from cnmhe.sim._link import LinkConfig, LinkQueue, link_init, link_step
 from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
 from cnmhe.sim._plant import (
-    PlantOutput, PlantState, hover_state, hub_positions_w, plant_derivative, plant_step,
+    PlantOutput,
+    PlantState,
+    hover_state,
+    hub_positions_w,
+    plant_derivative,
+    plant_output,
+    plant_step,
 )
 from cnmhe.sim._scenario import (
-    FRAME_DT, environment_scenario, n_frames_for, pad_field, scenario, stack_scenarios,
+    FRAME_DT,
+    environment_scenario,
+    n_frames_for,
+    pad_field,
+    scenario,
+    stack_scenarios,
     training_scenario,
 )
-from cnmhe.sim._simulate import simulate
 from cnmhe.sim._sensors import (
-    SensorBuffer, SensorConfig, SensorReadings, sensors_init, sensors_step,
+    SensorBuffer,
+    SensorConfig,
+    SensorReadings,
+    sensors_init,
+    sensors_step,
 )
+from cnmhe.sim._simulate import PRNG_IMPL, sim_key, sim_keys, simulate
 
 __all__ = [
-    "FRAME_DT", "FlightRecord", "LoopCarry", "init_carry", "run_frames", "simulate", "LinkConfig", "LinkQueue", "LoopConfig", "PlantOutput",
-    "PlantState", "Scenario", "SensorBuffer", "SensorConfig", "SensorReadings",
-    "environment_scenario", "hover_state", "hub_positions_w", "link_init", "link_step",
-    "make_rollout", "n_frames_for", "pad_field", "plant_derivative", "plant_step", "rollout",
-    "scenario", "sensors_init", "sensors_step", "stack_scenarios", "training_scenario",
+    "FRAME_DT", "PRNG_IMPL", "FlightRecord", "LinkConfig", "LinkQueue", "LoopCarry", "LoopConfig",
+    "PlantOutput", "PlantState", "Scenario", "SensorBuffer", "SensorConfig", "SensorReadings",
+    "environment_scenario", "hover_state", "hub_positions_w", "init_carry", "link_init",
+    "link_step", "make_rollout", "n_frames_for", "pad_field", "plant_derivative", "plant_output",
+    "plant_step", "rollout", "run_frames", "scenario", "sensors_init", "sensors_step", "sim_key",
+    "sim_keys", "simulate", "stack_scenarios", "training_scenario",
 ]

@@ -19,6 +19,22 @@ import numpy as np
 from cnmhe.sim._closed_loop import init_carry, run_frames
 from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
 
+# The simulator draws its noise from XLA's RngBitGenerator ("rbg" keys): at 500 Hz for a batch of
+# drones the threefry hash took about 40 % of the loop. Runs stay bit-for-bit reproducible for a
+# seed on one machine and JAX version; other versions or backends may draw other numbers.
+PRNG_IMPL = "rbg"
+
+
+def sim_key(seed: int) -> jax.Array:
+    """The PRNG key of a simulated flight."""
+    return jax.random.key(int(seed), impl=PRNG_IMPL)
+
+
+def sim_keys(seeds) -> jax.Array:
+    """A batch of flight keys, one per seed."""
+    return jnp.stack([sim_key(s) for s in np.asarray(seeds).ravel()])
+
+
 _REF_FIELDS = ("ref_p", "ref_v", "ref_a", "ref_j", "ref_yaw", "ref_yaw_rate")
 
 _init_single = eqx.filter_jit(init_carry)
