@@ -114,6 +114,47 @@ def fly(
     _print_metrics(metrics, out)
 
 
+@app.command()
+def evaluate(
+    method: str = typer.Option("base", help="method to evaluate"),
+    seeds: int = typer.Option(5, help="seeds per cell (hover: per corner)"),
+    envs: str = typer.Option("1,2,3", help="comma-separated environments"),
+    model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
+    bank: Path = typer.Option(None, help="model bank folder"),
+    out: Path = typer.Option(Path("runs/evaluate"), help="output folder"),
+):
+    """Fly a method over environments x {hover (4 corners), square, figure-8} x seeds and write
+    rows.json and table.md (RMSE APE and max APE, mean and 95 % interval over seeds)."""
+    import json
+
+    from cnmhe.experiments._grid import evaluate as run_grid
+    from cnmhe.experiments._grid import format_table, grid_flights, summarize
+    from cnmhe.experiments._resolve import resolve_method
+    from cnmhe.world import environment
+
+    try:
+        env_list = [int(x) for x in envs.split(",") if x.strip()]
+        for e in env_list:
+            environment(e)
+        if seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {seeds}")
+        m = resolve_method(method, model=model, bank=bank)
+    except ValueError as exc:
+        _fail(str(exc))
+    flights = grid_flights(env_list, seeds=range(seeds))
+    with _progress() as bar:
+        task = bar.add_task(f"{method}: {len(flights)} flights", total=len(flights))
+        rows, _ = run_grid(m, flights, progress=lambda d, n: bar.update(task, completed=d))
+    out.mkdir(parents=True, exist_ok=True)
+    tables = "\n\n".join([
+        format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {method}, {seeds} seeds"),
+        format_table(summarize(rows, "max_ape"), f"max APE [m], {method}, {seeds} seeds")])
+    (out / "rows.json").write_text(json.dumps(rows, indent=1))
+    (out / "table.md").write_text(tables + "\n")
+    console.print(tables)
+    console.print(f"wrote {out}/rows.json and table.md")
+
+
 def _progress():
     from rich.progress import (
         BarColumn,

@@ -42,7 +42,7 @@ def scenario(traj: Trajectory, field: WindField, bounds, quadrant_contexts, *,
 
 
 def environment_scenario(env: int, trajectory: str, *, corner: int = 0, context: str | None = None,
-                         params=None, **traj_kw) -> Scenario:
+                         params=None, n_frames: int | None = None, **traj_kw) -> Scenario:
     """A test flight: trajectory `trajectory` in environment `env` (1, 2, 3).
 
     With `context`, the environment's fans are replaced by that context's training fan (the same
@@ -57,19 +57,22 @@ def environment_scenario(env: int, trajectory: str, *, corner: int = 0, context:
     if params is not None:
         traj.check(e.bounds_lo, e.bounds_hi, params)
     if context is None:
-        return scenario(traj, e.field, (e.bounds_lo, e.bounds_hi), e.quadrant_contexts)
+        return scenario(traj, e.field, (e.bounds_lo, e.bounds_hi), e.quadrant_contexts,
+                        n_frames=n_frames)
     ctx = context_by_name(context)
-    return scenario(traj, _training_field(ctx), (e.bounds_lo, e.bounds_hi), [ctx.index] * 4)
+    return scenario(traj, _training_field(ctx), (e.bounds_lo, e.bounds_hi), [ctx.index] * 4,
+                    n_frames=n_frames)
 
 
-def training_scenario(context: str, *, params=None, **traj_kw) -> Scenario:
+def training_scenario(context: str, *, params=None, n_frames: int | None = None,
+                      **traj_kw) -> Scenario:
     """The straight training line flown through the flow of `context`."""
     ctx = context_by_name(context)
     traj = make_trajectory("line", **traj_kw)
     lo, hi = TRAINING_BOUNDS
     if params is not None:
         traj.check(lo, hi, params)
-    return scenario(traj, _training_field(ctx), (lo, hi), [ctx.index] * 4)
+    return scenario(traj, _training_field(ctx), (lo, hi), [ctx.index] * 4, n_frames=n_frames)
 
 
 def pad_field(field: WindField, n_fans: int) -> WindField:
