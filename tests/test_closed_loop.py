@@ -25,7 +25,8 @@ def grid():
     cases, scs = [], []
     for traj in TRAJS:
         calm = environment_scenario(1, traj, n_frames=N_FRAMES)
-        scs.append(calm._replace(field=WindField.calm(), quadrant_contexts=calm.quadrant_contexts * 0))
+        scs.append(calm._replace(field=WindField.calm(),
+                                 quadrant_contexts=calm.quadrant_contexts * 0))
         cases.append((traj, "calm"))
         for c in CONTEXTS[1:]:
             scs.append(environment_scenario(1, traj, context=c.name, n_frames=N_FRAMES))

@@ -126,8 +126,11 @@ def process_noise(cfg: EKFConfig, dt) -> Float[Array, "9 9"]:
 
 
 def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: Vec3,
-                f_cmd: Scalar, dt) -> EKFState:
-    """Propagate over dt with the measured gyro (rad/s) and the commanded collective f_cmd (N)."""
+                f_cmd: Scalar, dt, cov_now=True, cov_dt=None) -> EKFState:
+    """Propagate over dt with the measured gyro (rad/s) and the commanded collective f_cmd (N).
+
+    The covariance is propagated over cov_dt (default dt) on the steps where cov_now is True.
+    """
     R = quat_to_rot(state.q_wb)
     a = f_cmd / params.mass * (R @ _E3) - GRAVITY * _E3
     p = state.p_w + state.v_w * dt + 0.5 * a * dt**2
@@ -137,10 +140,19 @@ def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: 
     # d a / d dtheta: R exp(dtheta) e3 ~ R (e3 + dtheta x e3) = R e3 - R hat(e3) dtheta.
     Ja = -f_cmd / params.mass * (R @ hat(jnp.asarray(_E3)))
     I3, Z3 = jnp.eye(3), jnp.zeros((3, 3))
-    F = jnp.block([[I3, dt * I3, 0.5 * dt**2 * Ja],
-                   [Z3, I3, dt * Ja],
-                   [Z3, Z3, so3_exp(-gyro_b * dt)]])
-    P = F @ state.P @ F.T + process_noise(cfg, dt)
+
+    def propagate(P):
+        h = dt if cov_dt is None else cov_dt
+        F = jnp.block([[I3, h * I3, 0.5 * h**2 * Ja],
+                       [Z3, I3, h * Ja],
+                       [Z3, Z3, so3_exp(-gyro_b * h)]])
+        P = F @ P @ F.T + process_noise(cfg, h)
+        return 0.5 * (P + P.T)
+
+    # The covariance may be propagated less often than the nominal state (cov_dt, when cov_now):
+    # the Crazyflie firmware predicts its covariance at 100 Hz too. lax.cond, so a flag shared
+    # by a batch skips the work.
+    P = jax.lax.cond(jnp.asarray(cov_now), propagate, lambda P: P, state.P)
 
     # First-order low-pass on the output rate; cutoff 0 means alpha = 1 (the raw gyro).
     fc = jnp.asarray(cfg.gyro_cutoff_hz, float)
@@ -148,7 +160,7 @@ def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: 
     tau = 1.0 / (2 * jnp.pi * jnp.where(on, fc, 1.0))
     alpha = jnp.where(on, dt / (dt + tau), 1.0)
     omega = state.omega_b + alpha * (gyro_b - state.omega_b)
-    return EKFState(p, v, q, omega, 0.5 * (P + P.T))
+    return EKFState(p, v, q, omega, P)
 
 
 def _chol3_solve(S: Float[Array, "3 3"], B: Float[Array, "3 n"]) -> Float[Array, "3 n"]:
@@ -172,9 +184,8 @@ def _chol3_solve(S: Float[Array, "3 3"], B: Float[Array, "3 n"]) -> Float[Array,
     return jnp.stack([x0, x1, x2])
 
 
-def _update_block(state: EKFState, r: Vec3, i0: int, std: float, new: Bool[Array, ""],
-                  reset: bool) -> EKFState:
-    """One 3-row update with H = [0 .. I (at columns i0:i0+3) .. 0], applied only when new.
+def _update_block(state: EKFState, r: Vec3, i0: int, std: float, reset: bool) -> EKFState:
+    """One 3-row update with H = [0 .. I (at columns i0:i0+3) .. 0].
 
     Covariance by P - K H P, symmetrised (float64 keeps it positive definite at these sizes; a
     Joseph form costs four 9x9 products per update at 500 Hz). With `reset`, the error-state
@@ -194,16 +205,23 @@ def _update_block(state: EKFState, r: Vec3, i0: int, std: float, new: Bool[Array
         P_new = P_new.at[:, 6:9].set(P_new[:, 6:9] @ A.T)
     cand = EKFState(state.p_w + dx[0:3], state.v_w + dx[3:6], q_new, state.omega_b,
                     0.5 * (P_new + P_new.T))
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(new, a, b), cand, state)
+    return cand
+
+
+def _maybe_update(state: EKFState, r: Vec3, i0: int, std: float, new, reset: bool) -> EKFState:
+    """Apply the update only when `new`. A real branch (lax.cond): when the flag is the same for a
+    whole batch (sensor schedules are), vmap keeps it a branch and skipped updates cost nothing."""
+    return jax.lax.cond(jnp.asarray(new), lambda s: _update_block(s, r, i0, std, reset),
+                        lambda s: s, state)
 
 
 def ekf_update(cfg: EKFConfig, state: EKFState, meas_p: Vec3, meas_v: Vec3,
                meas_q: Float[Array, "4"], new_p, new_v, new_q) -> EKFState:
     """Fuse whichever of position (m), velocity (m/s) and attitude (quaternion) are fresh."""
-    state = _update_block(state, meas_p - state.p_w, 0, cfg.pos_std, new_p, False)
-    state = _update_block(state, meas_v - state.v_w, 3, cfg.vel_std, new_v, False)
+    state = _maybe_update(state, meas_p - state.p_w, 0, cfg.pos_std, new_p, False)
+    state = _maybe_update(state, meas_v - state.v_w, 3, cfg.vel_std, new_v, False)
     r_q = quat_log(quat_mul(quat_conj(state.q_wb), meas_q))
-    return _update_block(state, r_q, 6, cfg.att_std, new_q, True)
+    return _maybe_update(state, r_q, 6, cfg.att_std, new_q, True)
 
 
 def ekf_nav(state: EKFState) -> NavState:
@@ -213,7 +231,7 @@ def ekf_nav(state: EKFState) -> NavState:
 
 def ekf_step(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: Vec3, f_cmd: Scalar,
              meas_p: Vec3, meas_v: Vec3, meas_q: Float[Array, "4"], new_p, new_v, new_q,
-             dt) -> tuple[EKFState, NavState]:
+             dt, cov_now=True, cov_dt=None) -> tuple[EKFState, NavState]:
     """One 500 Hz step: predict with (gyro_b, f_cmd) over dt, then fuse the fresh measurements.
 
     Args:
@@ -223,9 +241,11 @@ def ekf_step(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: Vec
         meas_p: (3,) m, meas_v: (3,) m/s, meas_q: (4,) quaternion: the latest measurements.
         new_p, new_v, new_q: () bool, True when the matching measurement is fresh this step.
         dt: step, s.
+        cov_now, cov_dt: propagate the covariance over cov_dt (default dt) on this step only if
+            cov_now (the state itself is propagated every step).
     Returns:
         (new EKFState, NavState for the controller).
     """
-    state = ekf_predict(cfg, params, state, gyro_b, f_cmd, dt)
+    state = ekf_predict(cfg, params, state, gyro_b, f_cmd, dt, cov_now, cov_dt)
     state = ekf_update(cfg, state, meas_p, meas_v, meas_q, new_p, new_v, new_q)
     return state, ekf_nav(state)

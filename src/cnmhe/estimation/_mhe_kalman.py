@@ -32,15 +32,11 @@ X^KF = (I + C S) Xhat + C T = Xhat + C (T - M Xhat). Both work for any state and
 the MHE calls them on its translational chains and its rotational block.
 """
 
-import os
 
 import jax
 import jax.numpy as jnp
 
 from cnmhe._types import Array, Float
-
-UNROLL = bool(int(os.environ.get('UNROLL', '0')))
-BARRIER = bool(int(os.environ.get('BARRIER', '0')))
 from cnmhe.estimation._mhe_linalg import cholesky, mm, mT, mv, solve_lower, spd_solve
 
 
@@ -63,8 +59,6 @@ def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
             den = 1.0 + sk[j] * cj[j]
             Xh = Xh - cj * ((sk[j] * Xh[j] + ak[j]) / den)
             Pk = Pk - (sk[j] / den) * (cj[:, None] * cj[None, :])
-            if BARRIER:
-                Xh, Pk = jax.lax.optimization_barrier((Xh, Pk))
         return Xh, Pk
 
     def forward(carry, inp):
@@ -72,14 +66,11 @@ def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
         sk, ak, Fk, Gk, dk, bk, ck = inp
         Xkf, Ck = update(Xh, Pk, sk, ak)
         Xh_next = mv(Fk, Xkf) - mv(Gk, bk / dk) + ck
-        FC = mm(Fk, Ck)
-        if BARRIER:
-            FC = jax.lax.optimization_barrier(FC)
-        P_next = mm(FC, mT(Fk)) + mm(Gk / dk, mT(Gk))
+        P_next = mm(mm(Fk, Ck), mT(Fk)) + mm(Gk / dk, mT(Gk))
         return (Xh_next, 0.5 * (P_next + mT(P_next))), (Xkf, Ck)
 
     (Xh_N, P_N), (Xkf, C) = jax.lax.scan(
-        forward, (xbar, jnp.diag(prior_cov)), (s[:-1], a[:-1], F, G, d, b, c), unroll=UNROLL)
+        forward, (xbar, jnp.diag(prior_cov)), (s[:-1], a[:-1], F, G, d, b, c))
     Xkf_N, _ = update(Xh_N, P_N, s[-1], a[-1])
 
     def backward(lam, inp):
@@ -89,8 +80,7 @@ def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
         return Ft_lam - sk * Xk - ak, (Xk, lam)
 
     lam_last = -s[-1] * Xkf_N - a[-1]
-    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, F, s[:-1], a[:-1]), reverse=True,
-                               unroll=UNROLL)
+    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, F, s[:-1], a[:-1]), reverse=True)
     X = jnp.concatenate([X, Xkf_N[None]], 0)
     W = (mv(mT(G), Lam) - b) / d
     return X, W, Lam

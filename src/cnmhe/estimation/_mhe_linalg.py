@@ -21,8 +21,11 @@ def mm(A: Float[Array, "... i j"], B: Float[Array, "... j k"]) -> Float[Array, "
 
 
 def mv(A: Float[Array, "... i j"], x: Float[Array, "... j"]) -> Float[Array, "... i"]:
-    """A @ x."""
-    return jnp.sum(A * x[..., None, :], -1)
+    """A @ x (unrolled: XLA:CPU runs a small reduction as a slow library call)."""
+    out = A[..., :, 0] * x[..., 0, None]
+    for j in range(1, A.shape[-1]):
+        out = out + A[..., :, j] * x[..., j, None]
+    return out
 
 
 def mT(A: Float[Array, "... i j"]) -> Float[Array, "... j i"]:

@@ -131,8 +131,45 @@ def trans_jacobians(params: ModelParams, active: Float[Array, ""], dt: float
 def rot_jacobians(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
                   wt: Float[Array, "3"], dt: float
                   ) -> tuple[Float[Array, "6 6"], Float[Array, "6 3"]]:
-    """F (6, 6), G (6, 3) of the rotational block by forward-mode autodiff (9 tangents)."""
-    return jax.jacfwd(rot_step, argnums=(1, 3))(params, z, u, wt, dt)
+    """F (6, 6), G (6, 3) of the rotational block: the RK4 stages differentiated by hand.
+
+    With g(omega, d_t) = J^-1 (M + d_t - omega x J omega), dg/domega = -J^-1 (hat(omega) J
+    - hat(J omega)) and dg/dd_t = J^-1; the tangents of the stages with respect to
+    zeta = (omega, d_t, w_t) follow the stages themselves (d_t's stages are d_t + c dt w_t).
+    The same numbers as jax.jacfwd of `rot_step` (a test checks), several times cheaper batched.
+    """
+    J = params.inertia
+    Jinv = 1.0 / J
+    eye3 = jnp.eye(3, dtype=z.dtype)
+    zero3 = jnp.zeros((3, 3), z.dtype)
+    om, tau = z[:3], z[3:]
+
+    def g(o, t):
+        return (u.M_b + t - jnp.cross(o, J * o)) * Jinv
+
+    def dg(o, Do, Dt):
+        # (dg/domega) Do + (dg/dd_t) Dt for tangent blocks Do, Dt of shape (3, 9).
+        Jo = J * o
+        cross = (jnp.cross(Do.T, Jo).T + jnp.cross(o, (J[:, None] * Do).T).T)
+        return (Dt - cross) * Jinv[:, None]
+
+    Do1 = jnp.concatenate([eye3, zero3, zero3], 1)
+    Dt1 = jnp.concatenate([zero3, eye3, zero3], 1)
+    Dt2 = jnp.concatenate([zero3, eye3, 0.5 * dt * eye3], 1)
+    Dt4 = jnp.concatenate([zero3, eye3, dt * eye3], 1)
+    g1 = g(om, tau)
+    G1 = dg(om, Do1, Dt1)
+    o2, Do2 = om + 0.5 * dt * g1, Do1 + 0.5 * dt * G1
+    g2 = g(o2, tau + 0.5 * dt * wt)
+    G2 = dg(o2, Do2, Dt2)
+    o3, Do3 = om + 0.5 * dt * g2, Do1 + 0.5 * dt * G2
+    g3 = g(o3, tau + 0.5 * dt * wt)
+    G3 = dg(o3, Do3, Dt2)
+    o4, Do4 = om + dt * g3, Do1 + dt * G3
+    G4 = dg(o4, Do4, Dt4)
+    D_om = (dt / 6.0) * (G1 + 2.0 * G2 + 2.0 * G3 + G4)  # d(omega+ - omega)/dzeta
+    D = jnp.concatenate([D_om, Dt4 - Dt1], 0) * u.active  # rows of d(z+ - z)/dzeta
+    return jnp.eye(6, dtype=z.dtype) + D[:, :6], D[:, 6:]
 
 
 def rot_costate_hessian(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,

@@ -104,11 +104,39 @@ def lagrangian(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWe
 def kkt_residual(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
                  x: Float[Array, "n1 12"], w: Float[Array, "n 6"], lam: Float[Array, "n 12"]
                  ) -> Float[Array, ""]:
-    """Infinity norm of (dLagr/dx, dLagr/dw, defects) at (x, w, lam)."""
+    """Infinity norm of (dLagr/dx, dLagr/dw, defects) at (x, w, lam), by autodiff of `lagrangian`.
+
+    The reference definition (used by the tests); the solver uses the cheaper `_kkt_fast`.
+    """
     gx, gw = jax.grad(lagrangian, argnums=(4, 5))(params, dt, window, weights, x, w, lam)
     xn = jax.vmap(step, (None, 0, 0, 0, None))(params, x[:-1], window.u, w, dt)
     return jnp.maximum(jnp.maximum(jnp.max(jnp.abs(gx)), jnp.max(jnp.abs(gw))),
                        jnp.max(jnp.abs(xn - x[1:])))
+
+
+def _kkt_fast(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
+              x: Float[Array, "n1 12"], w: Float[Array, "n 6"], lam: Float[Array, "n 12"]
+              ) -> Float[Array, ""]:
+    """`kkt_residual` from the block Jacobians: dLagr/dx_k = [k=0] P (x_0 - xbar)
+    + m_k H^T R_k (H x_k - y_k) + lam_{k-1} - F_k^T lam_k, dLagr/dw_k = Q_k w_k - G_k^T lam_k."""
+    u = window.u
+    xt, xr = split_state(x)
+    wt, wr = split_noise(w)
+    lt, lr = split_state(lam)
+    F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
+    F_r, G_r = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
+    FtL = merge_state(jnp.einsum("kij,ski->skj", F_t, lt), jnp.einsum("kij,ki->kj", F_r, lr))
+    GtL = merge_noise(jnp.einsum("kij,ski->skj", G_t, lt), jnp.einsum("kij,ki->kj", G_r, lr))
+    r = window.mask[:, None] * weights.R * (measure(x) - window.y)
+    zero = jnp.zeros_like(r[:, :3])
+    gx = jnp.concatenate([r[:, :3], zero, r[:, 3:], zero], -1)
+    gx = gx.at[0].add(weights.P * (x[0] - window.xbar))
+    gx = gx.at[1:].add(lam).at[:-1].add(-FtL)
+    gw = weights.Q * w - GtL
+    xn_t = _trans_step(params, dt, u, xt[:, :-1], wt)
+    xn_r = jax.vmap(rot_step, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
+    defect = merge_state(xn_t - xt[:, 1:], xn_r - xr[1:])
+    return jnp.max(jnp.abs(jnp.concatenate([gx.ravel(), gw.ravel(), defect.ravel()])))
 
 
 def _smoother_inputs(params, dt, window, weights, x, w):
@@ -191,7 +219,7 @@ def solve_window(params: ModelParams, dt: float, window: MHEWindow, weights: MHE
     first = jnp.maximum(jnp.max(jnp.abs(x0 - x_init)), jnp.max(jnp.abs(w0 - w_init)))
     steps = steps.at[0].max(first)
     lam = merge_state(lam_t, lam_r)
-    kkt = kkt_residual(params, dt, window, weights, x, w, lam)
+    kkt = _kkt_fast(params, dt, window, weights, x, w, lam)
     r = window.mask[:, None] * weights.R * (measure(x) - window.y)
     scale = jnp.max(jnp.stack([jnp.max(jnp.abs(weights.P * (x[0] - window.xbar))),
                                jnp.max(jnp.abs(r)), jnp.max(jnp.abs(weights.Q * w)),

@@ -44,6 +44,7 @@ class Table:
     bold: tuple[tuple[bool, ...], ...] = ()
     caption: str = ""
     groups: tuple[tuple[str, int], ...] = ()
+    numeric: bool = True
 
     def is_bold(self, i: int, j: int) -> bool:
         return bool(self.bold) and bool(self.bold[i][j])
@@ -70,7 +71,8 @@ def _md_table(t: Table) -> str:
     if t.caption:
         lines += [t.caption, ""]
     lines.append("| " + " | ".join(_md_cell(h, False) for h in t.header) + " |")
-    lines.append("|" + "|".join(":---" if j == 0 else "---:" for j in range(len(t.header))) + "|")
+    lines.append("|" + "|".join(":---" if j == 0 or not t.numeric else "---:"
+                                for j in range(len(t.header))) + "|")
     for i, row in enumerate(t.rows):
         lines.append("| " + " | ".join(_md_cell(c, t.is_bold(i, j)) for j, c in enumerate(row))
                      + " |")
@@ -106,7 +108,7 @@ def _inline(text: str) -> str:
 
 
 def _html_table(t: Table) -> str:
-    parts = ["<table>"]
+    parts = ["<table>" if t.numeric else '<table class="text">']
     if t.caption:
         parts.append(f"<caption>{_inline(t.caption)}</caption>")
     parts.append("<thead>")
@@ -140,6 +142,7 @@ h1, h2, h3 { line-height: 1.2; }
 table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.3em 0.6em; text-align: right; }
 th:first-child, td:first-child { text-align: left; }
+table.text th, table.text td { text-align: left; vertical-align: top; }
 thead th { background: #f2f2f2; }
 caption { caption-side: top; text-align: left; font-style: italic; padding-bottom: 0.3em; }
 figure { margin: 1.5em 0; }

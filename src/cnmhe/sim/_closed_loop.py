@@ -76,17 +76,22 @@ class _Onboard(NamedTuple):
     sens: object
     ekf: object
     gust: jax.Array
-    tick: jax.Array
     f_last: jax.Array
     crashed: jax.Array
 
 
-def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, carry: _Onboard, xs):
+def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, k, carry: _Onboard, xs):
     i, noise_s, noise_g = xs
     p = cfg.params
-    sens, r = sensors_step(cfg.sensors, carry.sens, carry.plant, carry.tick, noise_s)
+    # The tick counter comes from the (unbatched) frame and tick indices, not from the carry:
+    # the sensor schedule is then the same for every flight of a batch, and the EKF's
+    # measurement updates stay real branches under vmap.
+    tick = (k * cfg.ticks_per_frame + i).astype(jnp.int32)
+    sens, r = sensors_step(cfg.sensors, carry.sens, carry.plant, tick, noise_s)
     ekf, nav = ekf_step(cfg.ekf, p, carry.ekf, r.gyro_b, carry.f_last, r.p_w, r.v_w, r.q_wb,
-                        r.new_p, r.new_v, r.new_q, cfg.dt)
+                        r.new_p, r.new_v, r.new_q, cfg.dt,
+                        cov_now=tick % cfg.ekf_cov_period == 0,
+                        cov_dt=cfg.dt * cfg.ekf_cov_period)
     sp = _extrapolate(up.sp, i * cfg.dt)
     if cfg.disturbance_aware:
         F_d, tau_d = up.F_dist_w, up.tau_dist_b
@@ -102,7 +107,7 @@ def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, carry: _Onboard, xs):
     # A crashed flight is frozen where it crashed, so no NaN or runaway leaves it.
     crashed = carry.crashed | _crashed(cfg, sc, plant)
     plant = jax.tree.map(lambda new, old: jnp.where(crashed, old, new), plant, carry.plant)
-    new = _Onboard(plant, sens, ekf, gust, carry.tick + 1, f_applied, crashed)
+    new = _Onboard(plant, sens, ekf, gust, f_applied, crashed)
     M_applied = (cfg.geom.allocation @ thrusts)[1:]
     return new, (out.F_aero_w, out.tau_aero_b, f_applied, M_applied)
 
@@ -127,7 +132,7 @@ def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> Loop
     plant0 = hover_state(p, sc.p0)._replace(rotor_speed=jnp.full(4, p.omega_min))
     nav0 = NavState(plant0.p_w, plant0.v_w, plant0.q_wb, plant0.omega_b)
     on0 = _Onboard(plant0, sensors_init(cfg.sensors, plant0), ekf_init(cfg.ekf, nav0),
-                   gust_init(sc.field, k_gust), jnp.asarray(0, jnp.int32), jnp.asarray(0.0),
+                   gust_init(sc.field, k_gust), jnp.asarray(0.0),
                    jnp.asarray(False))
     zero3 = jnp.zeros(3)
     up0 = Uplink(_setpoint(sc, 0), zero3, zero3)
@@ -158,7 +163,7 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)),
              jax.random.normal(k_g, (n_ticks,) + on.gust.shape))
     on_new, (F_a, tau_a, f_t, M_t) = jax.lax.scan(
-        lambda cc, x: _tick(cfg, sc, up_in, cc, x), on, ticks)
+        lambda cc, x: _tick(cfg, sc, up_in, k, cc, x), on, ticks)
     down_out = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))
     F_mean, tau_mean = F_a.mean(0), tau_a.mean(0)
     s = on.plant

@@ -32,6 +32,8 @@ class LoopConfig(eqx.Module):
         disturbance_aware: feed the estimator's F_dist, tau_dist to the controller.
         crash_margin: m outside the flight space at which a flight counts as crashed.
         crash_tilt_deg: tilt beyond which a flight counts as flipped.
+        ekf_cov_period: ticks between EKF covariance propagations (5: 100 Hz, as the Crazyflie
+            firmware's estimator; the EKF's state itself is propagated every tick).
     """
 
     params: VehicleParams
@@ -46,6 +48,7 @@ class LoopConfig(eqx.Module):
     disturbance_aware: bool = eqx.field(static=True, default=False)
     crash_margin: float = eqx.field(static=True, default=0.5)
     crash_tilt_deg: float = eqx.field(static=True, default=90.0)
+    ekf_cov_period: int = eqx.field(static=True, default=5)
 
     def __check_init__(self):
         if not (np.isfinite(self.dt) and 0 < self.dt <= 0.01):
