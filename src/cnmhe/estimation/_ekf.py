@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._types import Array, Bool, Float, Scalar, Vec3
+from cnmhe._types import Array, Float, Scalar, Vec3
 from cnmhe.dynamics import (
     GRAVITY,
     VehicleParams,
