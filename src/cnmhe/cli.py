@@ -59,6 +59,11 @@ def fly(
     seed: int = typer.Option(0, help="random seed (sensor noise, turbulence, packet loss)"),
     model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
     bank: Path = typer.Option(None, help="model bank folder (one, k, full, random-k, kmedian-k)"),
+    vehicle: str = typer.Option("crazyflie21", help="vehicle parameter set"),
+    layout: str = typer.Option("x", help="rotor layout: x (Crazyflie) or plus (the paper's "
+                                         "printed allocation matrix)"),
+    loss: float = typer.Option(0.0, help="radio packet-loss probability per 50 Hz packet"),
+    latency: float = typer.Option(0.02, help="radio latency each way, s"),
     out: Path = typer.Option(None, help="output folder (default runs/fly-...)"),
 ):
     """Fly one simulated flight and write metrics.json, flight.parquet and pictures."""
@@ -86,13 +91,17 @@ def fly(
 
     try:
         m = resolve_method(method, model=model, bank=bank)
-        from cnmhe.dynamics import crazyflie21
+        from cnmhe.dynamics import vehicle as get_vehicle
+        from cnmhe.experiments._fly import loop_config
 
+        params = get_vehicle(vehicle, layout)
+        cfg = loop_config(m, params=params, loss_prob=loss, uplink_latency_s=latency,
+                          downlink_latency_s=latency)
         if trajectory == "line":
-            sc = training_scenario(context or "no_wind", params=crazyflie21())
+            sc = training_scenario(context or "no_wind", params=params)
         else:
             sc = environment_scenario(env, trajectory, corner=corner, context=context,
-                                      params=crazyflie21())
+                                      params=params)
     except ValueError as exc:
         _fail(str(exc))
     out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
@@ -100,11 +109,12 @@ def fly(
     with _progress() as bar:
         task = bar.add_task(f"{trajectory} in env {env} ({method}; the first chunk compiles)",
                             total=int(sc.ref_p.shape[0]))
-        result = fly_one(m, sc, seed,
+        result = fly_one(m, sc, seed, cfg=cfg,
                          progress=lambda done, total: bar.update(task, completed=done))
     wall = time.perf_counter() - t0
     meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
-            "seed": seed, "corner": corner, "wall_s": round(wall, 3)}
+            "seed": seed, "corner": corner, "vehicle": vehicle, "layout": layout,
+            "loss_prob": loss, "latency_s": latency, "wall_s": round(wall, 3)}
     title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
     field = sc.field
     fans = [(field.fans.position_w[i], field.fans.direction_w[i]) for i in range(field.n_fans)
