@@ -181,3 +181,20 @@ def test_labels_default_to_the_paper_names(results):
     assert results.label("k") == "ThreeContext-NeuroMHE"
     assert EvalResults((), ("k",), labels={"k": "FiveContext"}).label("k") == "FiveContext"
     assert results.label("custom") == "custom"
+
+
+def test_from_metrics_takes_a_grid_row_and_ignores_the_rest():
+    import numpy as np
+
+    grid_row = {"method": "k", "env": np.int64(2), "trajectory": "hover", "corner": 3,
+                "seed": 7, "rmse_ape": np.float64(0.12), "max_ape": 0.3,
+                "crashed": np.bool_(False), "force_rmse": 0.05, "torque_rmse": 0.001,
+                "per_context": {"no_wind": 0.1}, "duration_s": 12.0}
+    r = FlightRow.from_metrics(grid_row, record="records/k.parquet")
+    assert r == FlightRow("k", 2, "hover", 3, 7, 0.12, 0.3, False, 0.05, "records/k.parquet")
+    assert type(r.crashed) is bool and type(r.env) is int
+    dead = FlightRow.from_metrics({**grid_row, "crashed": True, "rmse_ape": None,
+                                   "max_ape": None, "force_rmse": None})
+    assert dead.crashed and dead.rmse_ape is None
+    with pytest.raises(ValueError, match="lacks \\['seed'\\]"):
+        FlightRow.from_metrics({k: v for k, v in grid_row.items() if k != "seed"})

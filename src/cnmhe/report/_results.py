@@ -104,6 +104,24 @@ class FlightRow:
             raise ValueError(f"FlightRow.record = {self.record!r}; allowed: a relative path "
                              "string or None")
 
+    @classmethod
+    def from_metrics(cls, row: dict, record: str | None = None) -> FlightRow:
+        """From one row of the evaluation grid: method, env, trajectory, corner, seed plus the
+        `cnmhe.experiments.flight_metrics` dict; other keys are ignored, NumPy scalars become
+        Python numbers."""
+        missing = [k for k in ("method", "env", "trajectory", "corner", "seed", "crashed",
+                               "rmse_ape", "max_ape") if k not in row]
+        if missing:
+            raise ValueError(f"FlightRow.from_metrics: the row lacks {missing}")
+
+        def num(x):
+            return None if x is None else float(x)
+
+        return cls(str(row["method"]), int(row["env"]), str(row["trajectory"]),
+                   int(row["corner"]), int(row["seed"]), num(row["rmse_ape"]),
+                   num(row["max_ape"]), bool(row["crashed"]), num(row.get("force_rmse")),
+                   record)
+
     @property
     def key(self) -> tuple[str, int, str, int, int]:
         """(method, env, trajectory, corner, seed): unique within an EvalResults."""

@@ -1,0 +1,52 @@
+"""The `cnmhe` command: listings, a real flight with its files, and clear errors."""
+
+import json
+
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from cnmhe.cli import app
+
+runner = CliRunner()
+
+
+def test_contexts_and_envs_list_everything():
+    r = runner.invoke(app, ["contexts"])
+    assert r.exit_code == 0
+    for name in ("no_wind", "left_crosswind_low", "downdraft_high"):
+        assert name in r.output
+    r = runner.invoke(app, ["envs"])
+    assert r.exit_code == 0 and all(str(i) in r.output for i in (1, 2, 3))
+
+
+def test_fly_writes_metrics_log_and_pictures(tmp_path):
+    out = tmp_path / "hover"
+    r = runner.invoke(app, ["fly", "--env", "2", "--trajectory", "hover", "--corner", "1",
+                            "--seed", "7", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("rmse_ape", "max_ape", "crashed", "duration_s"):
+        assert key in m
+    assert m["crashed"] is False and 0 < m["rmse_ape"] < 0.05 and m["max_ape"] >= m["rmse_ape"]
+    assert 10 < m["duration_s"] < 13
+    t = pq.read_table(out / "flight.parquet")
+    assert t.num_rows == m["n_frames"]
+    assert {"p_w_x", "p_ref_z", "F_true_w_y", "context", "crashed"} <= set(t.column_names)
+    for png in ("path3d.png", "ape.png"):
+        assert (out / png).stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--env", "4"], "allowed: [1, 2, 3]"),
+    (["--trajectory", "circle"], "allowed: hover, square, figure8, line"),
+    (["--method", "pid"], "allowed: base"),
+    (["--context", "storm"], "no_wind"),
+    (["--seed", "-1"], "--seed"),
+    (["--loss", "1.0"], "loss_prob"),
+    (["--method", "base", "--model", "m.eqx"], "uses no model"),
+])
+def test_bad_input_is_named(args, match):
+    r = runner.invoke(app, ["fly", *args])
+    assert r.exit_code == 2
+    assert match in " ".join(r.output.split())
