@@ -22,10 +22,12 @@ L^x theta = a, L^w theta = b):
 (Derivation: X_k = Xhat_{k|k-1} + P_k Lam_{k-1} holds by induction; the stationarity in X_k
 gives Lam_{k-1}, the one in W_k gives W_k.) c_k = 0 in the auxiliary MHE of the gradient.
 
-`smoother_diag` is the Gauss-Newton case: A_k diagonal and nonzero only at the measured states,
-B = 0, D diagonal; each update then folds in one measured state at a time (rank-one updates:
-no factorisation at all). `auxiliary_mhe` is the general case with dense A, B, D and a matrix
-right-hand side (the 25 columns of d/dtheta). Its update computes the paper's
+`smoother_rw` is the Gauss-Newton case with this MHE's structure: the state is (y, d), measured
+states y and random-walk disturbances d of the same size, F = [[A, B], [0, I]],
+G = [[G_y], [h I]], A_k = diag(s_k) on y only, B = 0 and D diagonal. Each update folds in one
+measured state at a time (rank-one updates: no factorisation at all) and the prediction uses
+the block structure of F (a third of the dense flops). `auxiliary_mhe` is the general case with
+dense A, B, D and a matrix right-hand side (the 25 columns of d/dtheta). Its update computes the paper's
 C = (I - P S)^-1 P in the equivalent symmetric form C = U (I + U^T M U)^-1 U^T, with M = -S
 and P = U U^T, by two Cholesky factorisations and triangular solves (no inverse), and
 X^KF = (I + C S) Xhat + C T = Xhat + C (T - M Xhat). Both work for any state and noise sizes;
@@ -40,21 +42,26 @@ from cnmhe._types import Array, Float
 from cnmhe.estimation._mhe_linalg import cholesky, mm, mT, mv, solve_lower, spd_solve
 
 
-def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
-                  s: Float[Array, "n1 nx"], a: Float[Array, "n1 nx"],
-                  F: Float[Array, "n nx nx"], G: Float[Array, "n nx nw"],
-                  d: Float[Array, "n nw"], b: Float[Array, "n nw"], c: Float[Array, "n nx"],
-                  measured: tuple[int, ...]):
-    """Solve the LQ problem with A_k = diag(s_k), B = 0, D_k = diag(d_k), Pi = diag(prior_cov).
+def smoother_rw(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
+                s: Float[Array, "n1 ny"], a: Float[Array, "n1 ny"],
+                Fa: Float[Array, "n ny ny"], Fb: Float[Array, "n ny ny"],
+                Gy: Float[Array, "n ny ny"], h: Float[Array, " n"],
+                d: Float[Array, "n ny"], b: Float[Array, "n ny"], c: Float[Array, "n nx"]):
+    """Solve the Gauss-Newton LQ problem of a (measured, random-walk disturbance) block.
 
-    Only the entries `measured` (static) of s_k and a_k may be nonzero.
-    Returns (X (N+1, nx), W (N, nw), Lam (N, nx)).
+    State X = (y, d) (nx = 2 ny), noise W (ny); X_{k+1} = [[Fa, Fb], [0, I]] X_k
+    + [[Gy], [h I]] W_k + c_k; cost 1/2 |X_0 - xbar|^2_{Pi^-1} + sum 1/2 s_k y_k^2 + a_k y_k
+    + 1/2 d_k W_k^2 + b_k W_k (elementwise weights), Pi = diag(prior_cov).
+    Returns (X (N+1, nx), W (N, ny), Lam (N, nx)).
     """
+    ny = Fa.shape[-1]
+    dinv = 1.0 / d
+
     def update(Xh, Pk, sk, ak):
         # Fold in 1/2 s_j X_j^2 + a_j X_j for one measured state j at a time: with C the
         # current covariance, C' = C - s_j C e_j e_j^T C / (1 + s_j C_jj) and the mean moves by
         # -C e_j (s_j X_j + a_j) / (1 + s_j C_jj); the denominator is >= 1.
-        for j in measured:
+        for j in range(ny):
             cj = Pk[:, j]
             den = 1.0 + sk[j] * cj[j]
             Xh = Xh - cj * ((sk[j] * Xh[j] + ak[j]) / den)
@@ -63,26 +70,38 @@ def smoother_diag(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
 
     def forward(carry, inp):
         Xh, Pk = carry
-        sk, ak, Fk, Gk, dk, bk, ck = inp
-        Xkf, Ck = update(Xh, Pk, sk, ak)
-        Xh_next = mv(Fk, Xkf) - mv(Gk, bk / dk) + ck
-        P_next = mm(mm(Fk, Ck), mT(Fk)) + mm(Gk / dk, mT(Gk))
-        return (Xh_next, 0.5 * (P_next + mT(P_next))), (Xkf, Ck)
+        sk, ak, A, B, Gk, hk, dk, bk, ck = inp
+        X, C = update(Xh, Pk, sk, ak)
+        # F C F^T + G D^-1 G^T by blocks: F = [[A, B], [0, I]], G = [[Gy], [h I]].
+        C11, C12, C22 = C[:ny, :ny], C[:ny, ny:], C[ny:, ny:]
+        U = mm(A, C11) + mm(B, mT(C12))
+        V = mm(A, C12) + mm(B, C22)
+        GD = Gk * dk[None, :]
+        P11 = mm(U, mT(A)) + mm(V, mT(B)) + mm(GD, mT(Gk))
+        P12 = V + hk * GD
+        P22 = C22 + jnp.diag(hk * hk * dk)
+        P = jnp.concatenate([jnp.concatenate([P11, P12], 1),
+                             jnp.concatenate([mT(P12), P22], 1)], 0)
+        wb = bk * dk  # D^-1 b
+        Xn = jnp.concatenate([mv(A, X[:ny]) + mv(B, X[ny:]) - mv(Gk, wb), X[ny:] - hk * wb]) + ck
+        return (Xn, 0.5 * (P + mT(P))), (X, C)
 
-    (Xh_N, P_N), (Xkf, C) = jax.lax.scan(
-        forward, (xbar, jnp.diag(prior_cov)), (s[:-1], a[:-1], F, G, d, b, c))
+    (Xh_N, P_N), (Xkf, C) = jax.lax.scan(forward, (xbar, jnp.diag(prior_cov)),
+                                         (s[:-1], a[:-1], Fa, Fb, Gy, h, dinv, b, c))
     Xkf_N, _ = update(Xh_N, P_N, s[-1], a[-1])
 
     def backward(lam, inp):
-        Xkf_k, Ck, Fk, sk, ak = inp
-        Ft_lam = mv(mT(Fk), lam)
+        Xkf_k, Ck, A, B, sk, ak = inp
+        Ft_lam = jnp.concatenate([mv(mT(A), lam[:ny]), mv(mT(B), lam[:ny]) + lam[ny:]])
         Xk = Xkf_k + mv(Ck, Ft_lam)
-        return Ft_lam - sk * Xk - ak, (Xk, lam)
+        lam_prev = Ft_lam - jnp.concatenate([sk * Xk[:ny] + ak, jnp.zeros_like(ak)])
+        return lam_prev, (Xk, lam)
 
-    lam_last = -s[-1] * Xkf_N - a[-1]
-    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, F, s[:-1], a[:-1]), reverse=True)
+    lam_last = -jnp.concatenate([s[-1] * Xkf_N[:ny] + a[-1], jnp.zeros_like(a[-1])])
+    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, Fa, Fb, s[:-1], a[:-1]),
+                               reverse=True)
     X = jnp.concatenate([X, Xkf_N[None]], 0)
-    W = (mv(mT(G), Lam) - b) / d
+    W = (mv(mT(Gy), Lam[:, :ny]) + h[:, None] * Lam[:, ny:] - b) * dinv
     return X, W, Lam
 
 

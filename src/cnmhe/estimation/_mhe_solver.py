@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from cnmhe._types import Array, Float
 from cnmhe.dynamics import GRAVITY
-from cnmhe.estimation._mhe_kalman import smoother_diag
+from cnmhe.estimation._mhe_kalman import smoother_rw
 from cnmhe.estimation._mhe_model import (
     ModelParams,
     TransitionInputs,
@@ -143,17 +143,14 @@ def _smoother_inputs(params, dt, window, weights, x, w):
     """Split the window's data into the translational chains and the rotational block."""
     mR = window.mask[:, None] * weights.R
     r = measure(x) - window.y
-    zero = jnp.zeros_like(mR)
     xt, xr = split_state(x)
     wt, wr = split_noise(w)
     Qt, Qr = split_noise(weights.Q)
     Pt, Pr = split_state(1.0 / weights.P)
     et, er = split_state(window.xbar - x[0])
-    # Chains: s, a of (v_i, d_f,i); block: of (omega, d_t). Measured states come first.
-    s_t = jnp.stack([mR[:, :3].T, zero[:, :3].T], -1)
-    a_t = jnp.stack([(mR * r)[:, :3].T, zero[:, :3].T], -1)
-    s_r = jnp.concatenate([mR[:, 3:], zero[:, 3:]], -1)
-    a_r = jnp.concatenate([(mR * r)[:, 3:], zero[:, 3:]], -1)
+    # Chains: weights of v_i, (3, N+1, 1); block: of omega, (N+1, 3).
+    s_t, a_t = mR[:, :3].T[..., None], (mR * r)[:, :3].T[..., None]
+    s_r, a_r = mR[:, 3:], (mR * r)[:, 3:]
     return (xt, wt, Qt, Pt, et, s_t, a_t), (xr, wr, Qr, Pr, er, s_r, a_r)
 
 
@@ -172,8 +169,10 @@ def gauss_newton_trans(params: ModelParams, dt: float, window: MHEWindow, weight
     (xt, wt, Qt, Pt, et, s_t, a_t), _ = _smoother_inputs(params, dt, window, weights, x, w)
     F, G = jax.vmap(trans_jacobians, (None, 0, None))(params, window.u.active, dt)
     c = _trans_step(params, dt, window.u, xt[:, :-1], wt) - xt[:, 1:]
-    solve = jax.vmap(smoother_diag, (0, 0, 0, 0, None, None, 0, 0, 0, None))
-    dx, dw, lam = solve(Pt, et, s_t, a_t, F, G, Qt, Qt * wt, c, (0,))
+    h = window.u.active * dt
+    solve = jax.vmap(smoother_rw, (0, 0, 0, 0, None, None, None, None, 0, 0, 0))
+    dx, dw, lam = solve(Pt, et, s_t, a_t, F[:, :1, :1], F[:, :1, 1:], G[:, :1], h, Qt,
+                        Qt * wt, c)
     return xt + dx, wt + dw, lam
 
 
@@ -183,7 +182,9 @@ def gauss_newton_rot(params: ModelParams, dt: float, window: MHEWindow, weights:
     _, (xr, wr, Qr, Pr, er, s_r, a_r) = _smoother_inputs(params, dt, window, weights, x, w)
     F, G = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], window.u, wr, dt)
     xn = jax.vmap(rot_step, (None, 0, 0, 0, None))(params, xr[:-1], window.u, wr, dt)
-    dx, dw, lam = smoother_diag(Pr, er, s_r, a_r, F, G, Qr, Qr * wr, xn - xr[1:], (0, 1, 2))
+    h = window.u.active * dt
+    dx, dw, lam = smoother_rw(Pr, er, s_r, a_r, F[:, :3, :3], F[:, :3, 3:], G[:, :3], h, Qr,
+                              Qr * wr, xn - xr[1:])
     return xr + dx, wr + dw, lam
 
 

@@ -53,8 +53,8 @@ def _slice_refs(sc: Scenario, a: int, b: int, axis: int) -> Scenario:
 
 
 def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = False,
-             chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None
-             ) -> FlightRecord:
+             chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None,
+             return_carry: bool = False):
     """Fly a scenario (or a batch of them) and return the record as NumPy arrays.
 
     Args:
@@ -63,8 +63,11 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         key: a PRNG key, or a batch of keys (one per flight) when `batched`.
         chunk_frames: frames per compiled call (the compile is reused for any length).
         progress: called as progress(frames_done, frames_total) after each chunk.
+        return_carry: also return the final LoopCarry (the estimator's final state is in
+            carry.est: a learning estimator's trained network, for example).
     Returns:
-        FlightRecord with NumPy leaves, (T, ...) or (B, T, ...).
+        FlightRecord with NumPy leaves, (T, ...) or (B, T, ...); with return_carry,
+        (record, carry).
     """
     axis = 1 if batched else 0
     n = sc.ref_p.shape[axis]
@@ -80,4 +83,5 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         if progress is not None:
             progress(min(a + chunk_frames, n), n)
     rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts)
-    return jax.tree.map(lambda x: np.take(x, np.arange(n), axis=axis), rec)
+    rec = jax.tree.map(lambda x: np.take(x, np.arange(n), axis=axis), rec)
+    return (rec, carry) if return_carry else rec

@@ -1,0 +1,97 @@
+"""Trained models as single files, written atomically and checked on load.
+
+A model file is a zip archive with two members:
+- `meta.json`: format version, package version, the kind of model ("neuromhe" or "fixed"), the
+  network architecture, the weight-map and MHE settings, the context it was trained on, the
+  training configuration and curve, and the SHA-256 of the weights;
+- `weights.eqx`: the network's leaves (equinox.tree_serialise_leaves).
+Loading rebuilds the network skeleton from the metadata, verifies the checksum and the format
+version, and raises a ValueError that says what is wrong (truncated, edited, other version).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+
+import equinox as eqx
+
+import cnmhe
+
+FORMAT_VERSION = 1
+
+
+def _weights_bytes(net) -> bytes:
+    buf = io.BytesIO()
+    eqx.tree_serialise_leaves(buf, net)
+    return buf.getvalue()
+
+
+def save_model(path: str | Path, net, meta: dict) -> Path:
+    """Write net + meta to `path` atomically (temporary file in the same folder, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    blob = _weights_bytes(net)
+    full = {**meta, "format_version": FORMAT_VERSION, "cnmhe_version": cnmhe.__version__,
+            "weights_sha256": hashlib.sha256(blob).hexdigest()}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("meta.json", json.dumps(full, indent=1, default=_jsonable))
+            z.writestr("weights.eqx", blob)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def _jsonable(x):
+    import numpy as np
+
+    if isinstance(x, np.ndarray | np.generic):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def read_meta(path: str | Path) -> tuple[dict, bytes]:
+    """(meta, weight bytes) of a model file, with every check except the skeleton's."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"model file {path} does not exist")
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = set(z.namelist())
+            if {"meta.json", "weights.eqx"} - names:
+                raise ValueError(f"model file {path} lacks {sorted({'meta.json', 'weights.eqx'} - names)}")
+            meta = json.loads(z.read("meta.json"))
+            blob = z.read("weights.eqx")
+    except (zipfile.BadZipFile, EOFError, OSError) as exc:
+        raise ValueError(f"model file {path} is not a readable model archive (truncated or not "
+                         f"a model: {exc}); retrain or copy it again") from exc
+    version = meta.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ValueError(f"model file {path} has format_version {version!r}; this cnmhe "
+                         f"({cnmhe.__version__}) reads version {FORMAT_VERSION}: retrain it")
+    digest = hashlib.sha256(blob).hexdigest()
+    if digest != meta.get("weights_sha256"):
+        raise ValueError(f"model file {path}: the weights' checksum does not match its metadata "
+                         "(the file was edited or corrupted); retrain or copy it again")
+    return meta, blob
+
+
+def load_model(path: str | Path, skeleton_from_meta) -> tuple[object, dict]:
+    """(net, meta): `skeleton_from_meta(meta)` builds a network of the right shapes."""
+    meta, blob = read_meta(path)
+    skeleton = skeleton_from_meta(meta)
+    try:
+        net = eqx.tree_deserialise_leaves(io.BytesIO(blob), skeleton)
+    except Exception as exc:  # shapes disagree with the metadata
+        raise ValueError(f"model file {path}: the weights do not fit the architecture in its "
+                         f"metadata ({exc})") from exc
+    return net, meta
