@@ -34,7 +34,8 @@ class DownlinkMeas(NamedTuple):
 class DisturbanceEstimator(Protocol[S]):
     """init(x0) -> state; update(state, meas, info) -> (state, F_dist_w, tau_dist_b).
 
-    `x0` is the first DownlinkMeas; `info` a FrameInfo (see below).
+    `x0` is the first DownlinkMeas; `info` a FrameInfo (see below). An estimator may also
+    define `tag(state) -> int` (for example the recognised context), which the loop logs.
     """
 
     def init(self, x0) -> S: ...
@@ -50,12 +51,14 @@ class FrameInfo(NamedTuple):
     disturbance for the supervised loss) and the FullContext oracle uses the true context.
 
     Attributes:
-        t: () s. ref_p, ref_v: (3,) reference position and velocity at t.
+        t: () s. p_meas: (3,) measured position of the newest packet (overhead camera / EKF).
+        ref_p, ref_v: (3,) reference position and velocity at t.
         F_true_w, tau_true_b: (3,) true disturbance (NaN when unknown).
         context: () int, true context index (-1 when unknown).
     """
 
     t: Float[Array, ""]
+    p_meas: Float[Array, "3"]
     ref_p: Float[Array, "3"]
     ref_v: Float[Array, "3"]
     F_true_w: Float[Array, "3"]

@@ -28,7 +28,7 @@ from cnmhe.sim._sensors import (
     sensors_init,
     sensors_step,
 )
-from cnmhe.sim._simulate import PRNG_IMPL, sim_key, sim_keys, simulate
+from cnmhe.sim._simulate import PRNG_IMPL, sim_key, sim_keys, simulate, stack_estimators
 
 __all__ = [
     "FRAME_DT", "PRNG_IMPL", "FlightRecord", "LinkConfig", "LinkQueue", "LoopCarry", "LoopConfig",
@@ -36,5 +36,5 @@ __all__ = [
     "environment_scenario", "hover_state", "hub_positions_w", "init_carry", "link_init",
     "link_step", "make_rollout", "n_frames_for", "pad_field", "plant_derivative", "plant_output",
     "plant_step", "rollout", "run_frames", "scenario", "sensors_init", "sensors_step", "sim_key",
-    "sim_keys", "simulate", "stack_scenarios", "training_scenario",
+    "sim_keys", "simulate", "stack_estimators", "stack_scenarios", "training_scenario",
 ]

@@ -154,9 +154,10 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     meas = DownlinkMeas(down_in.nav.v_w, down_in.nav.omega_b, down_in.nav.q_wb, down_in.f,
                         down_in.M_b, ok_down)
     sp = _setpoint(sc, i)
-    info = FrameInfo(k * cfg.frame_dt, sp.p, sp.v, c.F_true, c.tau_true,
+    info = FrameInfo(k * cfg.frame_dt, down_in.nav.p_w, sp.p, sp.v, c.F_true, c.tau_true,
                      context_at_quadrant(sc, on.plant.p_w))
     est, F_est, tau_est = estimator.update(c.est, meas, info)
+    tag = estimator.tag(est) if hasattr(estimator, "tag") else jnp.asarray(-1)
     qu, up_in, ok_up = link_step(cfg.uplink, c.uplink, Uplink(sp, F_est, tau_est),
                                  jax.random.uniform(k_u))
     # on-board: ticks_per_frame ticks at 500 Hz
@@ -172,7 +173,8 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
         p_ref=sp.p, p_est=on.ekf.p_w, v_est=on.ekf.v_w, F_true_w=F_mean,
         tau_true_b=tau_mean, F_est_w=F_est, tau_est_b=tau_est, f_cmd=f_t.mean(),
         M_cmd=M_t.mean(0), wind_w=wind_at(sc.field, on.gust, s.p_w[None])[0],
-        context=info.context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down)
+        context=info.context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down,
+        est_tag=jnp.asarray(tag, jnp.int32))
     return LoopCarry(on_new, est, qu, qd, down_out, F_mean, tau_mean, c.key), rec
 
 

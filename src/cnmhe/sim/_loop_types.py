@@ -115,6 +115,8 @@ class FlightRecord(NamedTuple):
         wind_w: wind at the body centre, m/s.
         context: active context index (from the flight space's quadrant labels).
         crashed: sticky crash flag; uplink_ok, downlink_ok: packet delivered this frame.
+        est_tag: what the estimator reports about itself (the recognised context of a model
+            bank), -1 when it reports nothing.
     """
 
     t: Float[Array, " T"]
@@ -136,3 +138,4 @@ class FlightRecord(NamedTuple):
     crashed: Bool[Array, " T"]
     uplink_ok: Bool[Array, " T"]
     downlink_ok: Bool[Array, " T"]
+    est_tag: Int[Array, " T"]

@@ -41,6 +41,17 @@ _init_single = eqx.filter_jit(init_carry)
 _run_single = eqx.filter_jit(run_frames)
 _init_batch = eqx.filter_jit(jax.vmap(init_carry, in_axes=(None, None, 0, 0)))
 _run_batch = eqx.filter_jit(jax.vmap(run_frames, in_axes=(None, None, 0, 0, None)))
+# One estimator per flight: every array leaf of the estimator carries the flight axis too.
+_init_batch_est = eqx.filter_jit(jax.vmap(init_carry, in_axes=(None, 0, 0, 0)))
+_run_batch_est = eqx.filter_jit(jax.vmap(run_frames, in_axes=(None, 0, 0, 0, None)))
+
+
+def stack_estimators(estimators: list):
+    """One estimator pytree whose array leaves have a leading flight axis (same structure)."""
+    arrays = [eqx.filter(e, eqx.is_array) for e in estimators]
+    static = eqx.filter(estimators[0], eqx.is_array, inverse=True)
+    stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *arrays)
+    return eqx.combine(stacked, static)
 
 
 def _slice_refs(sc: Scenario, a: int, b: int, axis: int) -> Scenario:
@@ -54,7 +65,7 @@ def _slice_refs(sc: Scenario, a: int, b: int, axis: int) -> Scenario:
 
 def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = False,
              chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None,
-             return_carry: bool = False):
+             return_carry: bool = False, per_flight_estimator: bool = False):
     """Fly a scenario (or a batch of them) and return the record as NumPy arrays.
 
     Args:
@@ -63,6 +74,9 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         key: a PRNG key, or a batch of keys (one per flight) when `batched`.
         chunk_frames: frames per compiled call (the compile is reused for any length).
         progress: called as progress(frames_done, frames_total) after each chunk.
+        per_flight_estimator: with `batched`, the estimator's array leaves carry the flight
+            axis (see `stack_estimators`): every flight runs its own estimator (for example
+            thirteen contexts trained at once).
         return_carry: also return the final LoopCarry (the estimator's final state is in
             carry.est: a learning estimator's trained network, for example).
     Returns:
@@ -73,7 +87,14 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
     n = sc.ref_p.shape[axis]
     if chunk_frames < 1:
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
-    init, run = (_init_batch, _run_batch) if batched else (_init_single, _run_single)
+    if per_flight_estimator and not batched:
+        raise ValueError("per_flight_estimator needs batched=True")
+    if per_flight_estimator:
+        init, run = _init_batch_est, _run_batch_est
+    elif batched:
+        init, run = _init_batch, _run_batch
+    else:
+        init, run = _init_single, _run_single
     carry = init(cfg, estimator, _slice_refs(sc, 0, chunk_frames, axis), key)
     parts = []
     for a in range(0, n, chunk_frames):
