@@ -8,6 +8,7 @@ moment applied over frame k -> k+1, and the frame's attitude is the mean of the 
 quaternions. Noise-free, the data therefore satisfy the MHE's model exactly.
 """
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -16,12 +17,22 @@ import numpy as np
 
 import cnmhe  # noqa: F401  (float64)
 from cnmhe.dynamics import GRAVITY, crazyflie21, quat_to_rot, rot_to_quat
+from cnmhe.estimation._mhe import MHEConfig, mhe_init, mhe_step_and_sensitivity
+from cnmhe.estimation._mhe_grad import window_sensitivity
 from cnmhe.estimation._mhe_model import ModelParams, TransitionInputs, step
+from cnmhe.estimation._mhe_solver import solve_window
 from cnmhe.estimation._protocol import DownlinkMeas
+from cnmhe.estimation._weights import default_theta, weight_schedule
 
 VEHICLE = crazyflie21()
 MODEL = ModelParams.from_vehicle(VEHICLE)
 DT = 0.02
+N = 10
+CFG = MHEConfig(horizon=N, dt=DT, vehicle=VEHICLE)  # the default: 3 Gauss-Newton iterations
+THETA = jnp.asarray(default_theta(DT))
+# Test programs are compiled with LLVM's optimisation off: about half the compile time, and the
+# tests run each only a few hundred times.
+quick_jit = partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
 
 
 class Flight(NamedTuple):
@@ -45,12 +56,19 @@ def _mid_rot(q0, q1):
 def fly(T: int, d_f, d_t, seed: int = 0, sigma_v: float = 0.02, sigma_omega: float = 0.02,
         excite: float = 1.0, rw_force: float = 0.0, rw_torque: float = 0.0) -> Flight:
     """Fly T frames of DT; returns the true states and the noisy packets (all valid)."""
+    xs, meas = _fly(T, jnp.asarray(d_f, float), jnp.asarray(d_t, float), seed, sigma_v,
+                    sigma_omega, excite, rw_force, rw_torque)
+    return Flight(np.asarray(xs), meas)
+
+
+@partial(quick_jit, static_argnums=0)
+def _fly(T, d_f, d_t, seed, sigma_v, sigma_omega, excite, rw_force, rw_torque):
     m, J = MODEL.mass, MODEL.inertia
     key_w, key_y = jax.random.split(jax.random.PRNGKey(seed))
-    x0 = jnp.zeros(12).at[3:6].set(jnp.asarray(d_f, float)).at[9:12].set(jnp.asarray(d_t, float))
+    x0 = jnp.zeros(12).at[3:6].set(d_f).at[9:12].set(d_t)
     q0 = jnp.array([1.0, 0.0, 0.0, 0.0])
     rw = jax.random.normal(key_w, (T, 6)) * jnp.array([rw_force] * 3 + [rw_torque] * 3)
-    rw = rw / np.sqrt(DT)  # a rate held over the frame: the random-walk density / sqrt(dt)
+    rw = rw / jnp.sqrt(DT)  # a rate held over the frame: the random-walk density / sqrt(dt)
 
     def body(carry, inp):
         x, q = carry
@@ -74,11 +92,50 @@ def fly(T: int, d_f, d_t, seed: int = 0, sigma_v: float = 0.02, sigma_omega: flo
     noise = jax.random.normal(key_y, (T + 1, 6)) * jnp.array([sigma_v] * 3 + [sigma_omega] * 3)
     meas = DownlinkMeas(xs[:, 0:3] + noise[:, :3], xs[:, 6:9] + noise[:, 3:], qs, fs, Ms,
                         jnp.ones(T + 1, bool))
-    return Flight(np.asarray(xs), meas)
+    return xs, meas
 
 
 def packet(flight: Flight, k: int) -> DownlinkMeas:
     return jax.tree.map(lambda a: a[k], flight.meas)
+
+
+# Compiled once and shared by the test files (the suite runs in one process).
+@quick_jit
+def run_flight(meas: DownlinkMeas, theta):
+    """The estimator over a packet sequence with sensitivities: (final state, per-step outputs).
+
+    Per step: x_new (12,), status, kkt, good, xhat (N+1, 12), X (N+1, 12, 25), window.
+    """
+    def body(state, m):
+        state, sol, X = mhe_step_and_sensitivity(CFG, state, m, theta)
+        return state, (sol.x_new, sol.status, sol.kkt, sol.good, sol.xhat, X, sol.window)
+
+    return jax.lax.scan(body, mhe_init(CFG), meas)
+
+
+@quick_jit
+def solve_params(params, window, theta, x_init, w_init):
+    """solve_window with the default schedule, tight (8 iterations, enough from a cold start)."""
+    weights = weight_schedule(theta, N, CFG.r11, CFG.eps)
+    return solve_window(params, DT, window, weights, x_init, w_init, 8)
+
+
+def solve(window, theta, x_init, w_init):
+    return solve_params(MODEL, window, theta, x_init, w_init)
+
+
+@quick_jit
+def sensitivity(window, theta, x, w, lam):
+    return window_sensitivity(MODEL, DT, window, theta, x, w, lam, N, CFG.r11, CFG.eps)
+
+
+def windows(flight: Flight, theta=THETA):
+    """The estimator's windows over a flight (run_flight's per-step window pytree)."""
+    return run_flight(flight.meas, theta)[1][6]
+
+
+def take(tree, k):
+    return jax.tree.map(lambda a: a[k], tree)
 
 
 def test_noise_free_flight_satisfies_the_model():

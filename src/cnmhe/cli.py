@@ -165,6 +165,89 @@ def evaluate(
     console.print(f"wrote {out}/rows.json and table.md")
 
 
+@app.command()
+def replay(
+    logs: list[Path] = typer.Argument(None, help="flight logs in the schema (.parquet, or .csv "
+                                                 "with its .meta.json sidecar)"),
+    model: Path = typer.Option(None, help="trained model file: replay its NeuroMHE too"),
+    bank: Path = typer.Option(None, help="model bank folder (not available yet)"),
+    example: bool = typer.Option(False, "--example", help="replay the example logs shipped "
+                                                          "with the package"),
+    out: Path = typer.Option(Path("runs/replay"), help="output folder"),
+):
+    """Run the disturbance estimators causally on flight logs (the disturbance EKF and the
+    hand-tuned fixed-weight MHE, plus --model's NeuroMHE) and write per-log estimates
+    (Parquet), summary.json / summary.md (force RMSE per flight and context) and plots."""
+    import warnings
+
+    from cnmhe.experiments._replay_logs import read_logs, replay_logs
+    from cnmhe.experiments._replay_models import (
+        baseline_estimators,
+        common_vehicle,
+        example_log_paths,
+        model_estimator,
+    )
+    from cnmhe.io import LogValidationError
+
+    paths = list(logs or [])
+    if example:
+        paths += example_log_paths()
+    try:
+        if not paths:
+            raise ValueError("give one or more LOG files, or --example")
+        if model is not None and bank is not None:
+            raise ValueError("give --model or --bank, not both")
+        if bank is not None:
+            raise ValueError("--bank is not available yet in this build; use --model FILE")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            flight_logs = read_logs(paths)
+        vehicle = common_vehicle(flight_logs)
+        ests = baseline_estimators(vehicle)
+        if model is not None:
+            name, est = model_estimator(model, vehicle)
+            ests[name] = est
+    except LogValidationError as exc:
+        _fail(str(exc))
+    except (ValueError, FileNotFoundError) as exc:
+        _fail(str(exc))
+    for w in caught:
+        console.print(f"[yellow]warning:[/] {w.message}")
+    t0 = time.perf_counter()
+    with console.status(f"replaying {len(paths)} log(s) through {', '.join(ests)} "
+                        "(the first run compiles)"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the replay's warnings are in the result, printed below
+        result = replay_logs(paths, ests, out, logs=flight_logs)
+    wall = time.perf_counter() - t0
+    t = Table(title=f"force RMSE against the log's reference \\[mN], per flight "
+                    f"({wall:.1f} s)")
+    for col in ("flight", "context", "reference"):
+        t.add_column(col, overflow="fold")
+    for n in result.estimators:
+        t.add_column(n, justify="right")
+    for f in result.flights:
+        t.add_row(f["name"], f["context"], f["force_source"],
+                  *("-" if f["rmse"][n] is None else f"{1e3 * f['rmse'][n]:.2f}"
+                    for n in result.estimators))
+    console.print(t)
+    t = Table(title="force RMSE \\[mN] per context: mean \\[95 % interval] over flights")
+    t.add_column("context", overflow="fold")
+    t.add_column("flights", justify="right")
+    for n in result.estimators:
+        t.add_column(n, justify="right")
+    for label, stats in [*result.contexts.items(), ("all flights", result.overall)]:
+        cells = [("-" if s["mean"] is None else
+                  f"{1e3 * s['mean']:.2f} [{1e3 * s['lo']:.2f}, {1e3 * s['hi']:.2f}]")
+                 for s in (stats[n] for n in result.estimators)]
+        t.add_row(label, str(stats[result.estimators[0]]["n"]), *cells)
+    console.print(t)
+    for f in result.flights:
+        for w in f["warnings"]:
+            console.print(f"[yellow]{f['name']}:[/] {w}")
+    console.print(f"wrote {out}/summary.json, summary.md, rmse.png and {len(result.flights)} "
+                  "estimate file(s)")
+
+
 def _progress():
     from rich.progress import (
         BarColumn,

@@ -18,9 +18,11 @@ Conventions:
   of the shorter horizon would (the forgetting exponents count from the newest sample).
 - Arrival cost: once the window slides, xbar is the previous window's estimate of the new first
   point (its slot 1), and X_bar its derivative, carried by `mhe_carry_sensitivity`.
-- Divergence guard (branch-free): a solution that is non-finite or not converged is replaced by
-  the warm start; the newest estimate stays at the last good one, the status code says why and
-  `failures` counts it. No NaN leaves the estimator.
+- Divergence guard (branch-free): a step whose solution is non-finite or not converged, or
+  whose packet was unusable although marked valid, returns the last good estimate, sets the
+  status bits and counts one failure. A non-finite solution is replaced by the shifted warm
+  start; a finite unconverged one is kept as the next warm start (it keeps converging). No NaN
+  leaves the estimator.
 """
 
 from typing import NamedTuple
@@ -99,7 +101,7 @@ class MHEState(NamedTuple):
         step: () number of packets pushed so far.
         last_good: (12,) the newest estimate of the last good solve.
         status: () status bits of the last step (STATUS_*).
-        failures: () number of steps whose solve was rejected.
+        failures: () number of steps whose estimate was not accepted (status != 0).
     """
 
     y: Float[Array, "n1 6"]
@@ -121,10 +123,11 @@ class MHESolution(NamedTuple):
     """Result of one `mhe_step`.
 
     Attributes:
-        xhat: (N+1, 12) the accepted trajectory (the warm start if the solve was rejected).
+        xhat: (N+1, 12) the solved trajectory (the shifted warm start if it was non-finite).
         w: (N, 6) process noise; lam: (N, 12) costates (sign: `_mhe_solver.py`).
-        x_new: (12,) the newest estimate (the last good one if the solve was rejected).
-        converged: () KKT residual within tolerance; good: () converged and finite.
+        x_new: (12,) the newest estimate (the last good one if the step was not accepted).
+        converged: () KKT residual within tolerance; good: () converged and finite (the
+            solution is exact enough for `mhe_sensitivity`).
         kkt: () KKT residual (infinity norm); steps: (iterations,) Gauss-Newton step sizes.
         status: () STATUS_* bits.
         window: the problem that was solved (what `mhe_sensitivity` needs).
@@ -142,12 +145,30 @@ class MHESolution(NamedTuple):
     window: MHEWindow
 
 
-def mhe_init(cfg: MHEConfig, x0=None) -> MHEState:
-    """Initial state: empty window, prior and warm start at x0 (12,) (zeros if None)."""
-    N = cfg.horizon
-    x0 = jnp.zeros(NX) if x0 is None else jnp.asarray(x0, dtype=jnp.float64)
+def initial_guess(x0=None) -> Float[Array, "12"]:
+    """x0 as a (12,) state: None -> zeros; a DownlinkMeas -> its [v_w, 0, omega_b, 0] (zeros
+    where not finite; the disturbances start at zero); an array of shape (12,) as it is."""
+    if x0 is None:
+        return jnp.zeros(NX)
+    if isinstance(x0, DownlinkMeas):
+        v = jnp.where(jnp.isfinite(x0.v_w), jnp.asarray(x0.v_w, jnp.float64), 0.0)
+        om = jnp.where(jnp.isfinite(x0.omega_b), jnp.asarray(x0.omega_b, jnp.float64), 0.0)
+        zero = jnp.zeros(3)
+        return jnp.concatenate([v, zero, om, zero])
+    x0 = jnp.asarray(x0, dtype=jnp.float64)
     if x0.shape != (NX,):
-        raise ValueError(f"mhe_init: x0 must have shape (12,), got {x0.shape}")
+        raise ValueError(f"mhe_init: x0 must be None, a DownlinkMeas or shape (12,), got shape "
+                         f"{x0.shape}")
+    return x0
+
+
+def mhe_init(cfg: MHEConfig, x0=None) -> MHEState:
+    """Initial state: empty window, prior and warm start at the initial guess (`initial_guess`).
+
+    The arrival cost holds the first real sample near x0 with weight P until the window slides.
+    """
+    N = cfg.horizon
+    x0 = initial_guess(x0)
     hover = cfg.vehicle.hover_thrust
     return MHEState(
         y=jnp.zeros((N + 1, 6)), mask=jnp.zeros(N + 1), f=jnp.full(N + 1, hover),
@@ -221,10 +242,13 @@ def mhe_step(cfg: MHEConfig, state: MHEState, meas: DownlinkMeas,
               & jnp.all(jnp.isfinite(res.lam)) & jnp.isfinite(res.kkt))
     converged = finite & (res.kkt <= cfg.tol * (1.0 + res.kkt_scale))
     good = finite & converged
-    x = jnp.where(good, res.x, x_init)
-    w = jnp.where(good, res.w, w_init)
-    lam = jnp.where(good, res.lam, 0.0)
-    x_new = jnp.where(good, x[-1], state.last_good)
+    # A finite but unconverged iterate is still the best warm start (it keeps converging over
+    # the next steps); only a non-finite one falls back to the shifted previous solution.
+    x = jnp.where(finite, res.x, x_init)
+    w = jnp.where(finite, res.w, w_init)
+    lam = jnp.where(finite, res.lam, 0.0)
+    accept = good & ~bad
+    x_new = jnp.where(accept, x[-1], state.last_good)
     status = (jnp.where(bad, STATUS_BAD_INPUT, 0) | jnp.where(finite, 0, STATUS_NONFINITE)
               | jnp.where(finite & ~converged, STATUS_NOT_CONVERGED, 0)).astype(jnp.int32)
 
@@ -233,7 +257,7 @@ def mhe_step(cfg: MHEConfig, state: MHEState, meas: DownlinkMeas,
     state = state._replace(
         x=x, w=w, xbar=jnp.where(slide, x[1], state.xbar),
         X_bar=jnp.where(slide, 0.0, state.X_bar), last_good=x_new, status=status,
-        failures=state.failures + (~good).astype(jnp.int32))
+        failures=state.failures + (~accept).astype(jnp.int32))
     sol = MHESolution(x, w, lam, x_new, converged, good, jnp.where(finite, res.kkt, jnp.inf),
                       res.steps, status, window)
     return state, sol
@@ -244,7 +268,9 @@ def mhe_sensitivity(cfg: MHEConfig, sol: MHESolution,
     """dxhat_k/dtheta (N+1, 12, 25) of a solution by the auxiliary MHE; zeros if it was rejected."""
     X = window_sensitivity(cfg.model, cfg.dt, sol.window, theta, sol.xhat, sol.w, sol.lam,
                            cfg.horizon, cfg.r11, cfg.eps)
-    return jnp.where(sol.good, X, 0.0)
+    # A window whose solve was rejected, or whose reduced Hessian is not positive definite (the
+    # Cholesky factors then hold NaN), contributes no gradient rather than a wrong or NaN one.
+    return jnp.where(sol.good & jnp.all(jnp.isfinite(X)), X, 0.0)
 
 
 def mhe_carry_sensitivity(cfg: MHEConfig, state: MHEState,

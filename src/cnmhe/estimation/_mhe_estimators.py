@@ -4,6 +4,8 @@
 - `NeuroMHE(cfg, weightmap, net)`: theta = weightmap(net([v_w, omega_b] measured)) per step.
 Both return the newest estimate's disturbance states: F_dist_w = d_f (world, N) and
 tau_dist_b = d_t (body, N m), the quantities the disturbance-aware Lee controller subtracts.
+`init(x0)` takes the first DownlinkMeas (or None, or a (12,) state) as the initial guess;
+`update(state, meas, info=None)` ignores the FrameInfo (a deployed estimator sees no truth).
 """
 
 from collections.abc import Callable
@@ -40,7 +42,7 @@ class FixedWeightMHE(eqx.Module):
     def init(self, x0=None) -> MHEState:
         return mhe_init(self.cfg, x0)
 
-    def update(self, state: MHEState, meas: DownlinkMeas
+    def update(self, state: MHEState, meas: DownlinkMeas, info=None
                ) -> tuple[MHEState, Float[Array, "3"], Float[Array, "3"]]:
         state, sol = mhe_step(self.cfg, state, meas, self.theta)
         return state, sol.x_new[IDF], sol.x_new[IDT]
@@ -74,7 +76,7 @@ class NeuroMHE(eqx.Module):
     def init(self, x0=None) -> MHEState:
         return mhe_init(self.cfg, x0)
 
-    def update(self, state: MHEState, meas: DownlinkMeas
+    def update(self, state: MHEState, meas: DownlinkMeas, info=None
                ) -> tuple[MHEState, Float[Array, "3"], Float[Array, "3"]]:
         state, sol = mhe_step(self.cfg, state, meas, self.theta(state, meas))
         return state, sol.x_new[IDF], sol.x_new[IDT]

@@ -16,9 +16,12 @@ window's sensitivity at this window's first point. The P and -P X_bar parts are 
 prior of the paper's Eq. 10 (covariance P^-1, mean X_bar), so they enter there rather than in
 L^xx_0 and L^x theta_0. The lam^T d2f terms come only from omega x J omega; with the costate sign
 flipped they would enter with the wrong sign and the gradient would be silently wrong (a test
-checks this). The LQ problem is solved by `auxiliary_mhe` (Eqs. 10-16) separately on the
-model's three translational chains and its rotational block (every cross second derivative is
-zero, see `_mhe_model.py`), so the factorisations are at most 6 x 6.
+checks this). The model decouples exactly (see `_mhe_model.py`): each translational chain
+(v_i, d_f,i) depends only on its own weights (P of its two states, gamma_r, R of v_i, gamma_q,
+Q of d_f,i) and the rotational block (omega, d_t) only on its 14; every other derivative is
+exactly zero. So `auxiliary_mhe` (Eqs. 10-16) runs on the three chains (2 x 2, 6 columns) and
+the rotational block (6 x 6, 14 columns) instead of 12 x 12 with 25 columns, and the columns
+are scattered back into X (N+1, 12, 25).
 """
 
 import jax
@@ -27,20 +30,21 @@ import jax.numpy as jnp
 from cnmhe._types import Array, Float
 from cnmhe.estimation._mhe_kalman import auxiliary_mhe
 from cnmhe.estimation._mhe_model import (
+    TRANS,
     ModelParams,
     measure,
-    merge_noise,
-    merge_state,
     rot_costate_hessian,
     rot_jacobians,
-    split_noise,
-    split_state,
     trans_jacobians,
 )
 from cnmhe.estimation._mhe_solver import MHEWindow
 from cnmhe.estimation._weights import weight_schedule
 
 _diag = jnp.vectorize(jnp.diag, signature="(n)->(n,n)")
+# Columns of theta that move each block (layout: `_weights.py`). Chain 0 (v_x) has no free R
+# (R11 is fixed); it gets R[v_y]'s column, whose derivative is exactly zero there.
+_CHAIN_COLS = tuple((i, 3 + i, 12, 13 + max(i - 1, 0), 18, 19 + i) for i in range(3))
+_ROT_COLS = (6, 7, 8, 9, 10, 11, 12, 15, 16, 17, 18, 22, 23, 24)
 
 
 def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
@@ -56,7 +60,8 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
         x, w, lam: the solver's solution; it must be converged (the derivation assumes the KKT
             conditions hold).
         horizon, r11, eps: the weight schedule's settings (static).
-        full: also return W = dw/dtheta (N, 6, 25) and the costates' derivative (N, 12, 25).
+        full: also return the rotational block's dw_t/dtheta (N, 3, 14) and its costates'
+            derivative (N, 6, 14) (columns `_ROT_COLS`), for tests.
     """
     wts = weight_schedule(theta, horizon, r11, eps)
     dwts = jax.jacfwd(weight_schedule)(theta, horizon, r11, eps)
@@ -69,32 +74,40 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
     a = jnp.concatenate([a_meas[:, :3], a_zero, a_meas[:, 3:], a_zero], 1)
     a = a.at[0].add((x[0] - window.xbar)[:, None] * dwts.P)
     b = w[:, :, None] * dwts.Q  # L^w theta (N, 6, 25)
-    a_t, a_r = split_state(a, 1)
-    b_t, b_r = split_noise(b, 1)
-    Xbar_t, Xbar_r = split_state(window.X_bar, 0)
-    cov_t, cov_r = split_state(1.0 / wts.P)
-    Q_t, Q_r = split_noise(wts.Q)
+    # Column subsets: the weights that can move each block (static index tables).
+    cols_t = jnp.array(_CHAIN_COLS)  # (3, 6)
+    cols_r = jnp.array(_ROT_COLS)  # (14,)
+    rows_t = jnp.array(TRANS)  # (3, 2): the chain's (v_i, d_f,i) in x
     mR = window.mask[:, None] * wts.R
-    zero = jnp.zeros_like(mR[:, :3])
+    s = mR[:, :3].T[..., None] * jnp.array([1.0, 0.0])  # (3, N+1, 2): weight of v_i only
+    s_r = jnp.concatenate([mR[:, 3:], jnp.zeros_like(mR[:, 3:])], -1)  # (N+1, 6)
 
     # Translational chains (linear): no second-order terms, L^xw = 0, L^ww = Q.
     F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
-    A_t = _diag(jnp.stack([mR[:, :3].T, zero.T], -1))
+    a_t = jax.vmap(lambda r, c: a[:, r][:, :, c], (0, 0))(rows_t, cols_t)  # (3, N+1, 2, 6)
+    b_t = jax.vmap(lambda i, c: b[:, i][:, None, c], (0, 0))(jnp.arange(3), cols_t)
+    Xbar_t = jax.vmap(lambda r, c: window.X_bar[r][:, c], (0, 0))(rows_t, cols_t)
+    cov_t = jax.vmap(lambda r: jnp.diag(1.0 / wts.P[r]))(rows_t)
+    Q_t = wts.Q[:, :3].T[..., None, None]  # (3, N, 1, 1)
     B_t = jnp.zeros(G_t.shape[:-2] + (2, 1), x.dtype)
     aux_t = jax.vmap(auxiliary_mhe, (0, 0, 0, None, 0, 0, 0, None, None))
-    X_t, W_t, L_t = aux_t(_diag(cov_t), Xbar_t, A_t, B_t, Q_t[..., None], a_t, b_t, F_t, G_t)
+    X_t = aux_t(cov_t, Xbar_t, _diag(s), B_t, Q_t, a_t, b_t, F_t, G_t)[0]
 
     # Rotational block: L^zz_k = diag(m R, Q) - d2(lam^T f)/dz2 (the lambda^T d2f term).
     xr, wr, lr = x[:, 6:], w[:, 3:], lam[:, 6:]
     F_r, G_r = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
     hess = jax.vmap(rot_costate_hessian, (None, 0, 0, 0, 0, None))(params, xr[:-1], u, wr, lr,
                                                                     dt)
-    A_r = _diag(jnp.concatenate([mR[:, 3:], zero], -1)).at[:-1].add(-hess[:, :6, :6])
-    B_r = -hess[:, :6, 6:]
-    D_r = _diag(Q_r) - hess[:, 6:, 6:]
-    X_r, W_r, L_r = auxiliary_mhe(_diag(cov_r), Xbar_r, A_r, B_r, D_r, a_r, b_r, F_r, G_r)
+    A_r = _diag(s_r).at[:-1].add(-hess[:, :6, :6])
+    D_r = _diag(wts.Q[:, 3:]) - hess[:, 6:, 6:]
+    X_r, W_r, L_r = auxiliary_mhe(jnp.diag(1.0 / wts.P[6:]), window.X_bar[6:][:, cols_r], A_r,
+                                  -hess[:, :6, 6:], D_r, a[:, 6:][:, :, cols_r],
+                                  b[:, 3:][:, :, cols_r], F_r, G_r)
 
-    X = merge_state(X_t, X_r, 1)
+    X = jnp.zeros(x.shape + (theta.shape[0],), x.dtype)
+    for i in range(3):
+        X = X.at[:, rows_t[i][:, None], cols_t[i][None, :]].set(X_t[i])
+    X = X.at[:, 6:, cols_r].set(X_r)
     if not full:
         return X
-    return X, merge_noise(W_t, W_r, 1), merge_state(L_t, L_r, 1)
+    return X, W_r, L_r

@@ -23,17 +23,17 @@ L^x theta = a, L^w theta = b):
 gives Lam_{k-1}, the one in W_k gives W_k.) c_k = 0 in the auxiliary MHE of the gradient.
 
 `smoother_rw` is the Gauss-Newton case with this MHE's structure: the state is (y, d), measured
-states y and random-walk disturbances d of the same size, F = [[A, B], [0, I]],
-G = [[G_y], [h I]], A_k = diag(s_k) on y only, B = 0 and D diagonal. Each update folds in one
-measured state at a time (rank-one updates: no factorisation at all) and the prediction uses
-the block structure of F (a third of the dense flops). `auxiliary_mhe` is the general case with
-dense A, B, D and a matrix right-hand side (the 25 columns of d/dtheta). Its update computes the paper's
-C = (I - P S)^-1 P in the equivalent symmetric form C = U (I + U^T M U)^-1 U^T, with M = -S
-and P = U U^T, by two Cholesky factorisations and triangular solves (no inverse), and
-X^KF = (I + C S) Xhat + C T = Xhat + C (T - M Xhat). Both work for any state and noise sizes;
-the MHE calls them on its translational chains and its rotational block.
+states y and random-walk disturbances d of the same size, dynamics [[Fa, Fb], [0, I]] and noise
+gain [[Gy], [h I]], a diagonal measurement weight on y only, no cross term and a diagonal noise
+weight. Each update folds in one measured state at a time (rank-one updates: no factorisation
+at all) and the prediction uses the block structure (a third of the dense flops).
+`auxiliary_mhe` is the general case with dense A, B, D and a matrix right-hand side (the 25
+columns of d/dtheta). Its update computes the paper's C = (I - P S)^-1 P in the equivalent
+symmetric form C = U (I + U^T M U)^-1 U^T, with M = -S and P = U U^T, by two Cholesky
+factorisations and triangular solves (no inverse), and X^KF = (I + C S) Xhat + C T
+= Xhat + C (T - M Xhat). Both work for any block size; the MHE calls them on its translational
+chains and its rotational block.
 """
-
 
 import jax
 import jax.numpy as jnp

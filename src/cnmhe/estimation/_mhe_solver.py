@@ -32,6 +32,7 @@ import jax.numpy as jnp
 from cnmhe._types import Array, Float
 from cnmhe.dynamics import GRAVITY
 from cnmhe.estimation._mhe_kalman import smoother_rw
+from cnmhe.estimation._mhe_linalg import mT, mv
 from cnmhe.estimation._mhe_model import (
     ModelParams,
     TransitionInputs,
@@ -125,8 +126,8 @@ def _kkt_fast(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWei
     lt, lr = split_state(lam)
     F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
     F_r, G_r = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
-    FtL = merge_state(jnp.einsum("kij,ski->skj", F_t, lt), jnp.einsum("kij,ki->kj", F_r, lr))
-    GtL = merge_noise(jnp.einsum("kij,ski->skj", G_t, lt), jnp.einsum("kij,ki->kj", G_r, lr))
+    FtL = merge_state(mv(mT(F_t), lt), mv(mT(F_r), lr))
+    GtL = merge_noise(mv(mT(G_t), lt), mv(mT(G_r), lr))
     r = window.mask[:, None] * weights.R * (measure(x) - window.y)
     zero = jnp.zeros_like(r[:, :3])
     gx = jnp.concatenate([r[:, :3], zero, r[:, 3:], zero], -1)

@@ -7,28 +7,35 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cnmhe.estimation._weights import WeightMap, default_theta
 
 
 class ConstantNet(eqx.Module):
-    """o = raw, whatever the features: a fixed-weight MHE whose weights can still be trained."""
+    """o = z * scale, whatever the features: a fixed-weight MHE whose weights can be trained.
 
-    raw: jax.Array
+    scale = |raw(theta0)| (static), as in `WeightNet.scaled`, so that an Adam step changes every
+    weight by a similar relative amount.
+    """
+
+    z: jax.Array
+    scale: tuple[float, ...] = eqx.field(static=True)
 
     def __call__(self, features):
-        return self.raw
+        return self.z * jnp.asarray(self.scale)
 
 
 def build_net(kind: str, key, wm: WeightMap, dt: float = 0.02):
     """A network of `kind` ("weightnet" or "fixed") that starts at the hand-tuned theta."""
-    raw0 = jnp.asarray(wm.raw(default_theta(dt)))
+    raw0 = np.asarray(wm.raw(default_theta(dt)))
+    scale = np.maximum(np.abs(raw0), 1.0)
     if kind == "fixed":
-        return ConstantNet(raw0)
+        return ConstantNet(jnp.asarray(raw0 / scale), tuple(float(x) for x in scale))
     if kind == "weightnet":
         from cnmhe.learning._weightnet import WeightNet
 
-        return WeightNet(key, raw_bias=raw0)
+        return WeightNet.scaled(key, default_theta(dt), wm)
     raise ValueError(f"unknown network kind {kind!r}; allowed: weightnet, fixed")
 
 

@@ -18,8 +18,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from cnmhe.estimation._mhe import MHEConfig, MHEState, measured_features, mhe_init
-from cnmhe.estimation._mhe import mhe_step_and_sensitivity
+from cnmhe.estimation._mhe import (
+    MHEConfig,
+    MHEState,
+    measured_features,
+    mhe_init,
+    mhe_step_and_sensitivity,
+)
 from cnmhe.estimation._mhe_model import IDF, IDT
 from cnmhe.estimation._weights import WeightMap
 from cnmhe.learning._losses import LossConfig, window_loss
@@ -29,7 +34,7 @@ class LearnState(NamedTuple):
     mhe: MHEState
     params: object  # the network's array leaves
     opt_state: object
-    ring: jax.Array  # (N + 1 + delay, 12) targets aligned with the window
+    ring: jax.Array  # (N + 1 + delay, 6) targets aligned with the window
     loss_sum: jax.Array
     n_updates: jax.Array
     grad_norm_sum: jax.Array
@@ -66,7 +71,7 @@ class LearningNeuroMHE(eqx.Module):
     def init(self, x0=None) -> LearnState:
         N = self.cfg.horizon
         return LearnState(mhe_init(self.cfg), self.params, self.opt_state,
-                          jnp.full((N + 1 + self.delay, 12), jnp.nan), jnp.asarray(0.0),
+                          jnp.full((N + 1 + self.delay, 6), jnp.nan), jnp.asarray(0.0),
                           jnp.asarray(0, jnp.int32), jnp.asarray(0.0))
 
     def update(self, st: LearnState, meas, info):
@@ -88,8 +93,7 @@ class LearningNeuroMHE(eqx.Module):
         dL_dtheta = jnp.einsum("ki,kij->j", dL_dx, X)
         (g,) = vjp(dL_dtheta)
         # Learn only from full windows whose solve was accepted and whose targets are known.
-        used = jnp.asarray(self.loss.W) > 0
-        known = jnp.all(jnp.isfinite(jnp.where(used, window_target, 0.0)))
+        known = jnp.all(jnp.isfinite(window_target))
         ok = (sol.good & (mhe.step > N + self.delay) & jnp.isfinite(L) & known
               & jnp.all(jnp.isfinite(dL_dtheta)))
         if self.learn:

@@ -30,7 +30,14 @@ from cnmhe.learning._artifact import load_model, save_model
 from cnmhe.learning._losses import LossConfig
 from cnmhe.learning._nets import build_net, net_spec
 from cnmhe.learning._online import LearningNeuroMHE
-from cnmhe.sim import LoopConfig, sim_key, simulate, training_scenario
+from cnmhe.sim import (
+    LoopConfig,
+    sim_keys,
+    simulate,
+    stack_estimators,
+    stack_scenarios,
+    training_scenario,
+)
 from cnmhe.world import context_by_name
 
 TRAIN_SEED_BASE = 0
@@ -71,8 +78,17 @@ class TrainConfig:
         return d
 
 
+_OPTIMISERS: dict = {}
+
+
 def optimiser(cfg: TrainConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(cfg.clip_norm), optax.adam(cfg.lr))
+    """Gradient clipping then Adam. One object per (clip, lr): the optimiser is a static part of
+    the learning estimator, so a new object would recompile the training flight."""
+    key = (cfg.clip_norm, cfg.lr)
+    if key not in _OPTIMISERS:
+        _OPTIMISERS[key] = optax.chain(optax.clip_by_global_norm(cfg.clip_norm),
+                                       optax.adam(cfg.lr))
+    return _OPTIMISERS[key]
 
 
 def train_seed(context_index: int, sample: int) -> int:
@@ -94,70 +110,136 @@ def _learner(cfg: TrainConfig, mhe_cfg, wm, net, opt_state, loop: LoopConfig):
                             delay=loop.downlink.latency_frames)
 
 
-def train_context(context: str, cfg: TrainConfig | None = None, *,
-                  checkpoint: str | Path | None = None, resume: bool = False,
-                  progress: Callable[[str, int, int], None] | None = None) -> TrainResult:
-    """Train a NeuroMHE (or fixed-weight) model on one context's training flights.
+def train_contexts(contexts: list[str], cfg: TrainConfig | None = None, *,
+                   checkpoint_dir: str | Path | None = None, resume: bool = False,
+                   progress: Callable[[str, int, int], None] | None = None
+                   ) -> dict[str, TrainResult]:
+    """Train one model per context, all contexts at once (one batched flight per sample).
+
+    Every context has its own network and optimiser state; the flights of an episode's sample s
+    (one per context) are flown together as one vmapped batch. A context whose mean loss has
+    converged keeps the network of that episode (later episodes still fly it, so the batch keeps
+    its shape, but their result is not used).
 
     Args:
-        context: a context name (see `cnmhe contexts`).
+        contexts: context names (see `cnmhe contexts`).
         cfg: TrainConfig.
-        checkpoint: file for the per-episode checkpoint (a model file plus optimiser state).
-        resume: continue from the checkpoint if it exists.
-        progress: called as progress(message, done, total) after each flight.
+        checkpoint_dir: folder for per-episode checkpoints (one model file and one optimiser
+            state per context, plus progress.json); `resume=True` continues from them.
+        progress: called as progress(message, done, total) after each batched flight.
+    Returns:
+        context name -> TrainResult.
     """
     cfg = cfg or TrainConfig()
-    ctx = context_by_name(context)
+    ctxs = [context_by_name(c) for c in contexts]
+    if len({c.name for c in ctxs}) != len(ctxs):
+        raise ValueError(f"train_contexts: contexts repeat in {contexts}")
     mhe_cfg = MHEConfig(horizon=cfg.horizon)
     wm = WeightMap(horizon=cfg.horizon)
     loop = LoopConfig.default(disturbance_aware=True)
-    net = build_net(cfg.net, jax.random.key(cfg.init_seed), wm, mhe_cfg.dt)
     opt = optimiser(cfg)
-    opt_state = opt.init(eqx.filter(net, eqx.is_array))
-    curve: list = []
+    nets = [build_net(cfg.net, jax.random.key(cfg.init_seed), wm, mhe_cfg.dt) for _ in ctxs]
+    opt_states = [opt.init(eqx.filter(n, eqx.is_array)) for n in nets]
+    curves: list[list] = [[] for _ in ctxs]
+    done_net: list = [None] * len(ctxs)
     t_start = time.perf_counter()
-    ckpt = Path(checkpoint) if checkpoint else None
-    if resume and ckpt is not None and ckpt.exists():
-        net, meta = load_model(ckpt, lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm,
-                                                         mhe_cfg.dt))
-        opt_state = _load_opt_state(ckpt.with_suffix(".opt.eqx"), opt_state)
-        curve = meta["training"]["curve"]
-    scenarios = [training_scenario(ctx.name, n_frames=TRAIN_FRAMES) for _ in range(cfg.samples)]
-    converged = False
+    ckdir = Path(checkpoint_dir) if checkpoint_dir else None
+    if resume and ckdir is not None and (ckdir / "progress.json").exists():
+        nets, opt_states, curves, done_net = _load_checkpoint(ckdir, ctxs, cfg, wm, mhe_cfg,
+                                                             opt_states)
+    scenarios = [stack_scenarios([training_scenario(c.name, n_frames=TRAIN_FRAMES) for c in ctxs])
+                 for _ in range(cfg.samples)]
     total = cfg.max_episodes * cfg.samples
-    for episode in range(len(curve), cfg.max_episodes):
+    for episode in range(len(curves[0]), cfg.max_episodes):
+        if all(d is not None for d in done_net):
+            break
         t0 = time.perf_counter()
-        loss_sum = grad_sum = 0.0
-        n = 0
-        for s, sc in enumerate(scenarios):
-            est = _learner(cfg, mhe_cfg, wm, net, opt_state, loop)
-            _, carry = simulate(loop, est, sc, sim_key(train_seed(ctx.index, s)),
-                                chunk_frames=CHUNK, return_carry=True)
+        sums = np.zeros((len(ctxs), 3))  # loss, grad norm, updates
+        for s in range(cfg.samples):
+            est = stack_estimators([_learner(cfg, mhe_cfg, wm, n, o, loop)
+                                    for n, o in zip(nets, opt_states, strict=True)])
+            keys = sim_keys([train_seed(c.index, s) for c in ctxs])
+            _, carry = simulate(loop, est, scenarios[s], keys, batched=True,
+                                per_flight_estimator=True, chunk_frames=CHUNK,
+                                return_carry=True)
             st = carry.est
-            net = eqx.combine(st.params, est.static_net)
-            opt_state = st.opt_state
-            loss_sum += float(st.loss_sum)
-            grad_sum += float(st.grad_norm_sum)
-            n += int(st.n_updates)
+            for i in range(len(ctxs)):
+                take = lambda x, i=i: x[i]
+                nets[i] = eqx.combine(jax.tree.map(take, st.params), est.static_net)
+                opt_states[i] = jax.tree.map(take, st.opt_state)
+            sums += np.stack([np.asarray(st.loss_sum), np.asarray(st.grad_norm_sum),
+                              np.asarray(st.n_updates)], 1)
             if progress is not None:
-                progress(f"{ctx.name} episode {episode + 1}", episode * cfg.samples + s + 1, total)
-        mean = loss_sum / max(n, 1)
-        curve.append({"episode": episode + 1, "mean_loss": mean,
-                      "mean_grad_norm": grad_sum / max(n, 1), "updates": n,
-                      "wall_s": time.perf_counter() - t0})
-        if not np.isfinite(mean) or n == 0:
-            raise RuntimeError(f"training {ctx.name}: episode {episode + 1} produced no valid "
-                               f"update (mean loss {mean}); check the loss and the MHE status")
-        if ckpt is not None:
-            _save(ckpt, net, cfg, ctx, curve, False, opt_state)
-        if len(curve) >= max(2, cfg.min_episodes):
-            prev = curve[-2]["mean_loss"]
-            if abs(mean - prev) <= cfg.tol * abs(prev):
-                converged = True
-                break
+                progress(f"episode {episode + 1}", episode * cfg.samples + s + 1, total)
+        wall = time.perf_counter() - t0
+        for i, c in enumerate(ctxs):
+            n = int(sums[i, 2])
+            mean = sums[i, 0] / max(n, 1)
+            if done_net[i] is not None:
+                continue
+            curves[i].append({"episode": episode + 1, "mean_loss": float(mean),
+                              "mean_grad_norm": float(sums[i, 1] / max(n, 1)), "updates": n,
+                              "wall_s": wall})
+            if n == 0 or not np.isfinite(mean):
+                raise RuntimeError(f"training {c.name}: episode {episode + 1} produced no valid "
+                                   f"update (mean loss {mean}); check the loss and the MHE")
+            if len(curves[i]) >= max(2, cfg.min_episodes):
+                prev = curves[i][-2]["mean_loss"]
+                if abs(mean - prev) <= cfg.tol * abs(prev):
+                    done_net[i] = nets[i]
+        if ckdir is not None:
+            _save_checkpoint(ckdir, ctxs, cfg, nets, opt_states, curves, done_net)
     wall = time.perf_counter() - t_start
-    meta = _meta(net, cfg, ctx, curve, converged, wall)
-    return TrainResult(net, curve, converged, wall, meta)
+    out = {}
+    for i, c in enumerate(ctxs):
+        converged = done_net[i] is not None
+        net = done_net[i] if converged else nets[i]
+        out[c.name] = TrainResult(net, curves[i], converged, wall,
+                                  _meta(net, cfg, c, curves[i], converged, wall))
+    return out
+
+
+def train_context(context: str, cfg: TrainConfig | None = None, **kw) -> TrainResult:
+    """Train one context's model (see `train_contexts`)."""
+    return train_contexts([context], cfg, **kw)[context_by_name(context).name]
+
+
+def _save_checkpoint(ckdir: Path, ctxs, cfg, nets, opt_states, curves, done_net):
+    ckdir.mkdir(parents=True, exist_ok=True)
+    for i, c in enumerate(ctxs):
+        save_model(ckdir / f"{c.name}.cnmhe", nets[i],
+                   _meta(nets[i], cfg, c, curves[i], done_net[i] is not None))
+        if done_net[i] is not None:
+            save_model(ckdir / f"{c.name}.done.cnmhe", done_net[i],
+                       _meta(done_net[i], cfg, c, curves[i], True))
+        tmp = ckdir / f"{c.name}.opt.tmp"
+        eqx.tree_serialise_leaves(tmp, opt_states[i])
+        tmp.replace(ckdir / f"{c.name}.opt.eqx")
+    state = {"contexts": [c.name for c in ctxs], "episodes": len(curves[0]),
+             "config": cfg.as_dict()}
+    tmp = ckdir / "progress.json.tmp"
+    tmp.write_text(json.dumps(state, indent=1))
+    tmp.replace(ckdir / "progress.json")
+
+
+def _load_checkpoint(ckdir: Path, ctxs, cfg, wm, mhe_cfg, opt_like):
+    state = json.loads((ckdir / "progress.json").read_text())
+    if state["contexts"] != [c.name for c in ctxs]:
+        raise ValueError(f"checkpoint {ckdir} is for contexts {state['contexts']}, not "
+                         f"{[c.name for c in ctxs]}; use another folder or drop --resume")
+    if state["config"] != cfg.as_dict():
+        raise ValueError(f"checkpoint {ckdir} was made with another training configuration; "
+                         "use the same options or drop --resume")
+    skeleton = lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm, mhe_cfg.dt)
+    nets, opts, curves, done = [], [], [], []
+    for i, c in enumerate(ctxs):
+        net, meta = load_model(ckdir / f"{c.name}.cnmhe", skeleton)
+        nets.append(net)
+        curves.append(meta["training"]["curve"])
+        opts.append(_load_opt_state(ckdir / f"{c.name}.opt.eqx", opt_like[i]))
+        d = ckdir / f"{c.name}.done.cnmhe"
+        done.append(load_model(d, skeleton)[0] if d.exists() else None)
+    return nets, opts, curves, done
 
 
 def _meta(net, cfg: TrainConfig, ctx, curve, converged, wall=None) -> dict:
@@ -170,13 +252,6 @@ def _meta(net, cfg: TrainConfig, ctx, curve, converged, wall=None) -> dict:
                          "seeds": [train_seed(ctx.index, s) for s in range(cfg.samples)]},
             "versions": {"jax": jax.__version__, "equinox": eqx.__version__,
                          "optax": optax.__version__}}
-
-
-def _save(path: Path, net, cfg, ctx, curve, converged, opt_state):
-    save_model(path, net, _meta(net, cfg, ctx, curve, converged))
-    tmp = path.with_suffix(".opt.tmp")
-    eqx.tree_serialise_leaves(tmp, opt_state)
-    tmp.replace(path.with_suffix(".opt.eqx"))
 
 
 def _load_opt_state(path: Path, like):

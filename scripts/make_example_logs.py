@@ -1,0 +1,87 @@
+"""Generate the example flight logs shipped in src/cnmhe/data/example_logs/ (the simulator).
+
+Seven flights of a simulated Crazyflie 2.1 with the base (disturbance-unaware) controller,
+each exported with `record_to_log` from the packets the off-board side received, in the log
+schema (Parquet with the metadata embedded), with the measured residual force column F_res_*
+(the simulator's true aerodynamic force):
+
+- the straight training line through three contexts (left_crosswind_high, headwind_low,
+  updraft_high) with seeds 0 and 1;
+- the figure-8 through test environment 3 (context label "environment_3": it crosses several
+  wind contexts, one per quadrant).
+
+Usage:  python scripts/make_example_logs.py [--out DIR]
+Deterministic for a JAX version and machine (seeded keys); takes about a minute.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import jax
+
+import cnmhe  # noqa: F401  (float64)
+from cnmhe.estimation._zero import ZeroEstimator
+from cnmhe.experiments._replay_sim import PacketRecorder, record_to_log, recorded_packets
+from cnmhe.io import write_log
+from cnmhe.sim import (
+    LoopConfig,
+    environment_scenario,
+    sim_key,
+    sim_keys,
+    simulate,
+    stack_scenarios,
+    training_scenario,
+)
+
+CONTEXTS = ("left_crosswind_high", "headwind_low", "updraft_high")
+SEEDS = (0, 1)
+DEFAULT_OUT = Path(__file__).resolve().parents[1] / "src" / "cnmhe" / "data" / "example_logs"
+
+
+def _export(rec, carry_est, cfg, context, path, notes):
+    n = len(rec.t)
+    log = record_to_log(rec, cfg.params, context, packets=recorded_packets(carry_est, n),
+                        latency_frames=cfg.downlink.latency_frames, notes=notes)
+    return write_log(log, path)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    cfg = LoopConfig.default()
+    written = []
+
+    # Training lines: one batch of 6 flights (same length), one compile.
+    cases = [(c, s) for c in CONTEXTS for s in SEEDS]
+    scs = [training_scenario(c) for c, _ in cases]
+    n = int(scs[0].ref_p.shape[0])
+    rec, carry = simulate(cfg, PacketRecorder(ZeroEstimator(), n), stack_scenarios(scs),
+                          sim_keys([s for _, s in cases]), batched=True, chunk_frames=300,
+                          return_carry=True)
+    for b, (c, s) in enumerate(cases):
+        one = lambda x, b=b: x[b]
+        path = args.out / f"line_{c}_s{s}.parquet"
+        notes = {"scenario": "training line", "controller": "base", "seed": s}
+        written.append(_export(jax.tree.map(one, rec), jax.tree.map(one, carry.est), cfg, c,
+                               path, notes))
+
+    # Environment 3, figure-8.
+    sc = environment_scenario(3, "figure8")
+    n = int(sc.ref_p.shape[0])
+    rec, carry = simulate(cfg, PacketRecorder(ZeroEstimator(), n), sc, sim_key(0),
+                          chunk_frames=300, return_carry=True)
+    notes = {"scenario": "environment 3, figure-8", "controller": "base", "seed": 0}
+    written.append(_export(rec, carry.est, cfg, "environment_3",
+                           args.out / "env3_figure8_s0.parquet", notes))
+    total = sum(p.stat().st_size for p in written)
+    print(json.dumps({"written": [p.name for p in written], "bytes": total}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,117 @@
+"""The deployed contextual estimator: one MHE window, several trained networks, and the rule
+that picks which network sets the weights at every frame (the paper's "Weight Usage").
+
+The window, the warm start and the arrival cost are shared: switching models changes the weights
+theta of the next solve, never resets the estimator. Modes (static):
+- "recognise": the online recogniser (`_recognizer.py`) names the context; V's best model for it
+  sets theta (Contextual NeuroMHE with a K-model bank);
+- "map": the environment's quadrant label of the measured position names the context;
+- "oracle": the true context (FullContext; simulation only);
+- "single": always model 0 (OneContext).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cnmhe.contextual._recognizer import (
+    RecognizerConfig,
+    RecState,
+    quadrant_context,
+    rec_init,
+    rec_step,
+)
+from cnmhe.estimation._mhe import MHEConfig, MHEState, measured_features, mhe_init, mhe_step
+from cnmhe.estimation._mhe_model import IDF, IDT
+from cnmhe.estimation._weights import WeightMap
+
+MODES = ("recognise", "map", "oracle", "single")
+
+
+class BankState(NamedTuple):
+    mhe: MHEState
+    rec: RecState
+    context: jnp.ndarray  # () the context the weights were chosen for
+    model: jnp.ndarray  # () the model that set them
+
+
+class BankEstimator(eqx.Module):
+    """K trained networks behind one MHE, switched by context.
+
+    Attributes:
+        cfg, weightmap: the MHE and its weight map (shared by every model).
+        params: the networks' array leaves stacked along a leading model axis (K, ...).
+        static_net: the networks' common static part.
+        best_model: (n_contexts,) index of V's best model for each context.
+        rec: the recogniser's configuration.
+        quadrants, bounds_lo, bounds_hi: the environment's labels (mode "map").
+        mode: one of MODES (static).
+    """
+
+    cfg: MHEConfig
+    weightmap: WeightMap
+    params: object
+    static_net: object = eqx.field(static=True)
+    best_model: jnp.ndarray
+    rec: RecognizerConfig
+    quadrants: jnp.ndarray
+    bounds_lo: jnp.ndarray
+    bounds_hi: jnp.ndarray
+    mode: str = eqx.field(static=True, default="recognise")
+
+    def __check_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"BankEstimator.mode = {self.mode!r}; allowed: {MODES}")
+
+    @classmethod
+    def from_nets(cls, nets: list, best_model, rec: RecognizerConfig, *, mode="recognise",
+                  cfg: MHEConfig | None = None, weightmap: WeightMap | None = None,
+                  quadrants=(0, 0, 0, 0), bounds=((0, 0, 0), (1.5, 1.5, 1.0))) -> BankEstimator:
+        if not nets:
+            raise ValueError("BankEstimator needs at least one trained network")
+        best = np.asarray(best_model, np.int32)
+        if best.min() < 0 or best.max() >= len(nets):
+            raise ValueError(f"best_model indices {best.tolist()} do not fit {len(nets)} models")
+        parts = [eqx.partition(n, eqx.is_array) for n in nets]
+        statics = {id(type(p[1])) for p in parts}
+        if len(statics) != 1:
+            raise ValueError("every network of a bank must have the same architecture")
+        stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[p[0] for p in parts])
+        cfg = cfg or MHEConfig()
+        return cls(cfg, weightmap or WeightMap(horizon=cfg.horizon), stacked, parts[0][1],
+                   jnp.asarray(best), rec, jnp.asarray(quadrants, jnp.int32),
+                   jnp.asarray(bounds[0], float), jnp.asarray(bounds[1], float), mode)
+
+    def init(self, x0=None) -> BankState:
+        z = jnp.asarray(self.rec.initial, jnp.int32)
+        return BankState(mhe_init(self.cfg), rec_init(self.rec), z, self.best_model[z])
+
+    def _context(self, st: BankState, info):
+        if self.mode == "recognise":
+            return st.rec.current
+        if self.mode == "map":
+            return quadrant_context(self.quadrants, self.bounds_lo, self.bounds_hi, info.p_meas)
+        if self.mode == "oracle":
+            return jnp.clip(jnp.asarray(info.context, jnp.int32), 0,
+                            self.best_model.shape[0] - 1)
+        return jnp.asarray(0, jnp.int32)
+
+    def update(self, st: BankState, meas, info):
+        ctx = self._context(st, info).astype(jnp.int32)
+        model = jnp.where(self.mode == "single", 0, self.best_model[ctx]).astype(jnp.int32)
+        params = jax.tree.map(lambda p: p[model], self.params)
+        net = eqx.combine(params, self.static_net)
+        theta = self.weightmap(net(measured_features(st.mhe, meas)))
+        mhe, sol = mhe_step(self.cfg, st.mhe, meas, theta)
+        F, tau = sol.x_new[IDF], sol.x_new[IDT]
+        rec = rec_step(self.rec, st.rec, meas.v_w, F, meas.valid & sol.good)
+        return BankState(mhe, rec, ctx, model), F, tau
+
+    def tag(self, st: BankState):
+        """The context the weights were chosen for (logged as est_tag)."""
+        return st.context

@@ -1,0 +1,227 @@
+"""Replay several flight logs through several estimators and write what a person wants to see.
+
+`replay_logs(paths, estimators, out_dir)`: every log is read and validated first (all problems
+of all logs in one `LogValidationError`; nothing is run or written before that), resampled to
+50 Hz, replayed through every estimator (one vmapped scan per estimator over all logs), and
+only when everything has been computed are the files written, each atomically:
+
+- `<log>.estimates.parquet` per log: t, valid, F_<name>_x/y/z (N, world), tau_<name>_x/y/z
+  (N m, body) per estimator, F_ref_x/y/z (the log's reference force, N, world; NaN unknown);
+- `summary.json`: per flight the RMSE of each estimator's force against the reference, the
+  resampling report and the warnings; per context label and over all flights the mean RMSE and
+  its 95 % interval (Student t over flights);
+- `summary.md`: the same table in Markdown;
+- `force_<log>.png` (estimates against the reference over time, first log) and `rmse.png`
+  (RMSE per estimator and context).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from cnmhe.experiments._metrics import mean_interval
+from cnmhe.experiments._replay import PreparedLog, prepare_log, replay_batch
+from cnmhe.io import (
+    LogIssue,
+    LogValidationError,
+    ValidationConfig,
+    atomic_path,
+    atomic_write_text,
+    read_log,
+)
+
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+_AXES = ("x", "y", "z")
+
+
+@dataclass
+class ReplayResult:
+    """What `replay_logs` computed and wrote.
+
+    Attributes:
+        estimators: names in the order given.
+        flights: one dict per log (name, path, context, n_frames, duration_s, force_source,
+            moment_source, resample, warnings, rmse {estimator: N or None}).
+        contexts: context label -> estimator -> {mean, lo, hi, n} of the flights' RMSE.
+        overall: estimator -> {mean, lo, hi, n} over every flight.
+        estimates: log name -> estimator -> (F (T, 3), tau (T, 3)).
+        files: what was written (paths).
+    """
+
+    estimators: list[str]
+    flights: list[dict]
+    contexts: dict
+    overall: dict
+    estimates: dict = field(repr=False, default_factory=dict)
+    files: list[Path] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"estimators": self.estimators, "flights": self.flights,
+                "contexts": self.contexts, "overall": self.overall,
+                "files": [str(p) for p in self.files]}
+
+
+def check_estimator_names(estimators: Mapping[str, object]) -> list[str]:
+    """Names become column names: letters, digits, '_' and '-' only; at least one estimator."""
+    names = list(estimators)
+    if not names:
+        raise ValueError("estimators is empty; give at least one name -> estimator")
+    for n in names:
+        if not isinstance(n, str) or not _NAME.match(n):
+            raise ValueError(f"estimator name {n!r}: allowed are letters, digits, '_' and '-' "
+                             "(it becomes a column name)")
+    return names
+
+
+def read_logs(paths: Sequence[str | Path], config: ValidationConfig | None = None):
+    """Read and validate every log; raise one LogValidationError with all problems of all."""
+    if not paths:
+        raise ValueError("no log paths given")
+    logs, issues = [], []
+    for p in paths:
+        p = Path(p)
+        try:
+            logs.append(read_log(p, config))
+        except FileNotFoundError as exc:
+            issues.append(LogIssue("missing_file", "error", f"{p}: {exc}. Fix: check the path"))
+        except LogValidationError as exc:
+            issues += exc.issues
+    if any(i.severity == "error" for i in issues):
+        raise LogValidationError(issues)
+    return logs
+
+
+def force_rmse(F: np.ndarray, F_ref: np.ndarray, valid: np.ndarray) -> float | None:
+    """sqrt(mean |F - F_ref|^2) over rows with a valid packet and a finite reference (N)."""
+    ok = np.asarray(valid, bool) & np.all(np.isfinite(F_ref), -1) & np.all(np.isfinite(F), -1)
+    if not ok.any():
+        return None
+    return float(np.sqrt(np.mean(np.sum((F[ok] - F_ref[ok]) ** 2, -1))))
+
+
+def _interval(values) -> dict:
+    vals = [v for v in values if v is not None]
+    m, lo, hi = mean_interval(vals)
+    fin = lambda x: None if not np.isfinite(x) else float(x)
+    return {"mean": fin(m), "lo": fin(lo), "hi": fin(hi), "n": len(vals)}
+
+
+def _unique_names(paths: Sequence[Path]) -> list[str]:
+    stems = [p.name.split(".")[0] or p.stem for p in paths]
+    out = []
+    for i, s in enumerate(stems):
+        out.append(s if stems.count(s) == 1 else f"{s}-{i}")
+    return out
+
+
+def _estimates_table(prep: PreparedLog, est: dict, names: list[str], source: str) -> pa.Table:
+    cols = {"t": np.asarray(prep.info.t), "valid": np.asarray(prep.meas.valid)}
+    for n in names:
+        F, tau = est[n]
+        cols.update({f"F_{n}_{a}": F[:, i] for i, a in enumerate(_AXES)})
+        cols.update({f"tau_{n}_{a}": tau[:, i] for i, a in enumerate(_AXES)})
+    F_ref = np.asarray(prep.info.F_true_w)
+    cols.update({f"F_ref_{a}": F_ref[:, i] for i, a in enumerate(_AXES)})
+    meta = {"cnmhe.replay": json.dumps({"log": source, "estimators": names,
+                                        "reference_force": prep.force_source,
+                                        "moment": prep.moment_source})}
+    return pa.table(cols).replace_schema_metadata(meta)
+
+
+def summary_markdown(result: ReplayResult) -> str:
+    """Force RMSE (mN) per estimator: one column per context, then all flights."""
+    ctxs = list(result.contexts)
+    cell = lambda s: ("-" if s["mean"] is None else
+                      f"{1e3 * s['mean']:.2f} [{1e3 * s['lo']:.2f}, {1e3 * s['hi']:.2f}] "
+                      f"(n={s['n']})")
+    lines = ["Force RMSE against the log's reference, mN: mean [95 % interval] over flights", "",
+             "| estimator | " + " | ".join(ctxs) + " | all |",
+             "|---" * (len(ctxs) + 2) + "|"]
+    for n in result.estimators:
+        row = [cell(result.contexts[c][n]) for c in ctxs] + [cell(result.overall[n])]
+        lines.append(f"| {n} | " + " | ".join(row) + " |")
+    lines += ["", "| flight | context | frames | reference | " + " | ".join(result.estimators)
+              + " |", "|---" * (len(result.estimators) + 4) + "|"]
+    for f in result.flights:
+        vals = ["-" if f["rmse"][n] is None else f"{1e3 * f['rmse'][n]:.2f}"
+                for n in result.estimators]
+        lines.append(f"| {f['name']} | {f['context']} | {f['n_frames']} | "
+                     f"{f['force_source']} | " + " | ".join(vals) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
+                out_dir: str | Path, *, rate_hz: float = 50.0, plots: bool = True,
+                config: ValidationConfig | None = None, logs=None,
+                batch_size: int = 32) -> ReplayResult:
+    """Replay logs through estimators and write estimates, summary and plots into `out_dir`.
+
+    Args:
+        paths: flight logs in the schema (.parquet, or .csv with its .meta.json sidecar).
+        estimators: name -> estimator (the protocol of estimation/_protocol.py).
+        out_dir: output folder (created after validation).
+        rate_hz: estimator rate the logs are resampled to.
+        plots: write force_<first log>.png and rmse.png.
+        config: validation thresholds.
+        logs: the FlightLogs of `paths` if the caller has read them already (`read_logs`).
+        batch_size: logs per vmapped replay call (memory bound for many long logs).
+    Raises:
+        LogValidationError: any log fails validation (every problem listed; nothing written).
+        ValueError: bad estimator names or no paths.
+    """
+    names = check_estimator_names(estimators)
+    paths = [Path(p) for p in paths]
+    if logs is None:
+        logs = read_logs(paths, config)
+    elif len(logs) != len(paths):
+        raise ValueError(f"replay_logs: {len(logs)} logs for {len(paths)} paths")
+    preps = [prepare_log(log, rate_hz) for log in logs]
+    items = [(p.meas, p.info) for p in preps]
+    per_est = {n: replay_batch(estimators[n], items, batch_size=batch_size) for n in names}
+    log_names = _unique_names(paths)
+
+    flights, estimates = [], {}
+    for b, (path, prep, lname) in enumerate(zip(paths, preps, log_names, strict=True)):
+        est = {n: per_est[n][b] for n in names}
+        estimates[lname] = est
+        F_ref, valid = np.asarray(prep.info.F_true_w), np.asarray(prep.meas.valid)
+        t = np.asarray(prep.info.t)
+        flights.append({
+            "name": lname, "path": str(path), "context": prep.log.meta.context,
+            "n_frames": len(prep), "duration_s": float(t[-1] - t[0]),
+            "valid_fraction": float(valid.mean()), "force_source": prep.force_source,
+            "moment_source": prep.moment_source, "resample": prep.resample.as_dict(),
+            "warnings": list(prep.warnings),
+            "rmse": {n: force_rmse(est[n][0], F_ref, valid) for n in names}})
+    ctx_labels = sorted({f["context"] for f in flights})
+    contexts = {c: {n: _interval([f["rmse"][n] for f in flights if f["context"] == c])
+                    for n in names} for c in ctx_labels}
+    overall = {n: _interval([f["rmse"][n] for f in flights]) for n in names}
+    result = ReplayResult(names, flights, contexts, overall, estimates)
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for path, prep, lname in zip(paths, preps, log_names, strict=True):
+        target = out / f"{lname}.estimates.parquet"
+        with atomic_path(target) as tmp:
+            pq.write_table(_estimates_table(prep, estimates[lname], names, str(path)), tmp)
+        result.files.append(target)
+    if plots:
+        from cnmhe.experiments._replay_plots import plot_force_estimates, plot_rmse_bars
+
+        first = log_names[0]
+        result.files.append(plot_force_estimates(preps[0], estimates[first], names,
+                                                 out / f"force_{first}.png", title=first))
+        result.files.append(plot_rmse_bars(result, out / "rmse.png"))
+    result.files += [out / "summary.json", out / "summary.md"]
+    atomic_write_text(out / "summary.md", summary_markdown(result))
+    atomic_write_text(out / "summary.json", json.dumps(result.as_dict(), indent=1) + "\n")
+    return result

@@ -1,0 +1,70 @@
+"""Which estimators a log replay runs: the classical baselines, or a trained model file, and the
+example logs shipped with the package."""
+
+from __future__ import annotations
+
+import re
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from cnmhe.dynamics import VehicleParams
+from cnmhe.estimation._ekf_dist import DisturbanceEKF
+from cnmhe.estimation._mhe import MHEConfig
+from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
+from cnmhe.experiments._replay import vehicle_for_log
+
+
+def example_log_paths() -> list[Path]:
+    """The example flight logs shipped in cnmhe/data/example_logs (Parquet, sorted by name)."""
+    folder = resources.files("cnmhe") / "data" / "example_logs"
+    paths = sorted(Path(str(p)) for p in folder.iterdir() if p.name.endswith(".parquet"))
+    if not paths:
+        raise FileNotFoundError(f"no example logs in {folder}; regenerate them with "
+                                "scripts/make_example_logs.py")
+    return paths
+
+
+def common_vehicle(logs) -> VehicleParams:
+    """The vehicle (mass, inertia) the logs share; ValueError if they disagree."""
+    params, _ = vehicle_for_log(logs[0].meta)
+    for log in logs[1:]:
+        m = log.meta
+        if not (np.isclose(m.mass, logs[0].meta.mass, rtol=1e-9)
+                and np.allclose(m.inertia, logs[0].meta.inertia, rtol=1e-9, atol=0.0)):
+            raise ValueError(f"logs disagree on the vehicle: mass {m.mass} kg / inertia "
+                             f"{np.diag(m.inertia).tolist()} vs {logs[0].meta.mass} kg / "
+                             f"{np.diag(logs[0].meta.inertia).tolist()}; replay one vehicle's "
+                             "logs at a time")
+    return params
+
+
+def baseline_estimators(vehicle: VehicleParams) -> dict:
+    """The classical baselines: the disturbance EKF and the hand-tuned fixed-weight MHE."""
+    return {"ekf": DisturbanceEKF(vehicle=vehicle),
+            "mhe": FixedWeightMHE(MHEConfig(vehicle=vehicle))}
+
+
+def model_estimator(path: str | Path, vehicle: VehicleParams):
+    """(name, estimator) of a trained model file (cnmhe.learning's format): a NeuroMHE with the
+    file's network, weight map and horizon, on `vehicle`.
+
+    Raises ValueError when the file is not a readable model (the loader says why).
+    """
+    import jax
+
+    from cnmhe.estimation._weights import WeightMap
+    from cnmhe.learning._artifact import load_model
+    from cnmhe.learning._nets import build_net
+
+    def skeleton(meta):
+        horizon = int(meta.get("weightmap", {}).get("horizon", 10))
+        return build_net(meta["net"]["kind"], jax.random.key(0), WeightMap(horizon=horizon))
+
+    net, meta = load_model(path, skeleton)
+    mhe = meta.get("mhe", {})
+    horizon = int(mhe.get("horizon", 10))
+    cfg = MHEConfig(horizon=horizon, dt=float(mhe.get("dt", 0.02)), vehicle=vehicle)
+    name = f"{meta.get('kind', 'model')}-{meta.get('context', Path(path).stem)}"
+    return re.sub(r"[^A-Za-z0-9_\-]", "-", name), NeuroMHE(cfg, WeightMap(horizon=horizon), net)
