@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/cnmhe fly --env 3 --trajectory figure8 --method base --out runs/demo
+	$(VENV)/bin/cnmhe reproduce --quick --out runs/demo
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

@@ -100,17 +100,22 @@ def packet(flight: Flight, k: int) -> DownlinkMeas:
 
 
 # Compiled once and shared by the test files (the suite runs in one process).
-@quick_jit
 def run_flight(meas: DownlinkMeas, theta):
     """The estimator over a packet sequence with sensitivities: (final state, per-step outputs).
 
-    Per step: x_new (12,), status, kkt, good, xhat (N+1, 12), X (N+1, 12, 25), window.
+    theta: (25,) for every step, or (T+1, 25) one per step. Per step: x_new (12,), status, kkt,
+    good, xhat (N+1, 12), X (N+1, 12, 25), window.
     """
-    def body(state, m):
-        state, sol, X = mhe_step_and_sensitivity(CFG, state, m, theta)
+    return _run_flight(meas, jnp.broadcast_to(theta, (meas.f.shape[0], 25)))
+
+
+@quick_jit
+def _run_flight(meas, thetas):
+    def body(state, inp):
+        state, sol, X = mhe_step_and_sensitivity(CFG, state, *inp)
         return state, (sol.x_new, sol.status, sol.kkt, sol.good, sol.xhat, X, sol.window)
 
-    return jax.lax.scan(body, mhe_init(CFG), meas)
+    return jax.lax.scan(body, mhe_init(CFG, take(meas, 0)), (meas, thetas))
 
 
 @quick_jit

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from cnmhe.estimation._mhe_grad import _CHAIN_COLS, _ROT_COLS
 from cnmhe.estimation._mhe_model import step
 from cnmhe.estimation._mhe_solver import lagrangian
 from cnmhe.estimation._weights import I_GQ, I_GR, I_P, I_Q, I_R, weight_schedule
@@ -105,7 +106,15 @@ def test_arrival_cost_derivative_enters_as_a_prior(run_hard):
     """A window with a theta-dependent prior (X_bar != 0): -P X_bar in L^x theta at k = 0."""
     win = take(run_hard[1][6], 25)
     rng = np.random.default_rng(3)
-    X_bar = jnp.asarray(rng.normal(size=(12, 25)) * 1e-3 / np.asarray(THETA_HARD)[None, :])
+    # A previous window's sensitivity has the model's block structure: a chain's states depend
+    # only on the chain's weights, the rotational block only on its own.
+    structure = np.zeros((12, 25))
+    for i, cols in enumerate(_CHAIN_COLS):
+        structure[np.ix_([i, 3 + i], cols)] = 1.0
+    structure[[0, 3], 13] = 0.0  # chain x has no free R (R11 is fixed)
+    structure[np.ix_(range(6, 12), _ROT_COLS)] = 1.0
+    X_bar = rng.normal(size=(12, 25)) * 1e-3 / np.asarray(THETA_HARD)[None, :] * structure
+    X_bar = jnp.asarray(X_bar)
     win = win._replace(X_bar=X_bar)
     sol = solve(win, THETA_HARD, *_cold(win))
     X = sensitivity(win, THETA_HARD, sol.x, sol.w, sol.lam)

@@ -28,29 +28,42 @@ def _cold(window):
     return jnp.tile(window.xbar, (N + 1, 1)), jnp.zeros((N, 6))
 
 
+@jax.jit
+def _affine(params, u):
+    zero_x, zero_w = jnp.zeros(12), jnp.zeros(6)
+
+    def one(u):
+        F, G = step_jacobians(params, zero_x, u, zero_w, DT)
+        return F, G, step(params, zero_x, u, zero_w, DT)
+
+    return jax.vmap(one)(u)
+
+
+@jax.jit
+def _reference_kkt(win, wts, x, w, lam):
+    """kkt_residual by autodiff of the Lagrangian, and G_k by autodiff of the 12-state step."""
+    G = jax.vmap(lambda x, u, w: step_jacobians(MODEL, x, u, w, DT)[1])(x[:-1], win.u, w)
+    return kkt_residual(MODEL, DT, win, wts, x, w, lam), G
+
+
 def _batch_least_squares(params, win, theta, n_pad=0):
     """The linear MHE solved densely in NumPy by single shooting from the first real point.
 
     Unknowns z = (x_s, w_s..w_{N-1}) with s = n_pad (the padded start of a growing window);
     the forgetting exponents count from the newest sample, as in the MHE.
     """
-    fstep = jax.jit(lambda x, u, w: step(params, x, u, w, DT))
     wts = weight_schedule(theta, N)
     H = np.asarray(measurement_matrix())
     n = N - n_pad  # transitions
     nz = 12 + 6 * n
+    # The model is affine here: x+ = F x + G w + e, with F, G by autodiff of the 12-state RK4.
+    F, G, e = (np.asarray(t) for t in _affine(params, jax.tree.map(lambda a: a[n_pad:], win.u)))
     Phi, c = [np.hstack([np.eye(12), np.zeros((12, 6 * n))])], [np.zeros(12)]
     for j in range(n):
-        u = take(win.u, n_pad + j)
-        e = np.asarray(fstep(jnp.zeros(12), u, jnp.zeros(6)))  # the map is affine: probe it
-        F = np.stack([np.asarray(fstep(jnp.eye(12)[i], u, jnp.zeros(6))) - e for i in range(12)],
-                     1)
-        G = np.stack([np.asarray(fstep(jnp.zeros(12), u, jnp.eye(6)[i])) - e for i in range(6)],
-                     1)
-        nxt = F @ Phi[-1]
-        nxt[:, 12 + 6 * j:18 + 6 * j] += G
+        nxt = F[j] @ Phi[-1]
+        nxt[:, 12 + 6 * j:18 + 6 * j] += G[j]
         Phi.append(nxt)
-        c.append(F @ c[-1] + e)
+        c.append(F[j] @ c[-1] + e[j])
     rows, rhs = [np.sqrt(wts.P)[:, None] * Phi[0]], [np.sqrt(wts.P) * np.asarray(win.xbar)]
     for j in range(n + 1):
         sw = np.sqrt(np.asarray(win.mask[n_pad + j] * wts.R[n_pad + j]))
@@ -85,14 +98,12 @@ def test_kkt_and_costate_sign(flight_windows):
     win = take(flight_windows, 30)
     res = solve(win, THETA_TEST, *_cold(win))
     wts = weight_schedule(THETA_TEST, N)
-    ref = jax.jit(kkt_residual, static_argnums=1)(MODEL, DT, win, wts, res.x, res.w, res.lam)
+    ref, G = _reference_kkt(win, wts, res.x, res.w, res.lam)
     tol = 1e-9 * (1.0 + float(res.kkt_scale))
     assert float(ref) <= tol and float(res.kkt) <= tol
     assert np.all(res.steps[-2:] < 1e-12)
     # Lagr = J + sum lam_k^T (x_{k+1} - f_k): Q_k w_k = G_k^T lam_k, and at the last point
     # lam_{N-1} = -m_N H^T R_N (H x_N - y_N).
-    G = jax.jit(jax.vmap(lambda x, u, w: step_jacobians(MODEL, x, u, w, DT)[1]))(
-        res.x[:-1], win.u, res.w)
     np.testing.assert_allclose(wts.Q * res.w, jnp.einsum("kxw,kx->kw", G, res.lam),
                                rtol=1e-7, atol=1e-9 * float(jnp.max(jnp.abs(res.lam))))
     H = measurement_matrix()

@@ -40,7 +40,7 @@ def fake_record(T=150, offset=0.05, crash_at=None) -> FlightRecord:
     context = np.repeat([0, 8, 1], [T // 3, T // 3, T - 2 * (T // 3)])
     return FlightRecord(t, p_ref + offset, z3, z4, z3, p_ref, p_ref, z3, z3, z3, z3, z3,
                         np.full(T, 0.3), z3, z3, context, crashed, np.ones(T, bool),
-                        np.ones(T, bool))
+                        np.ones(T, bool), np.full(T, -1), z3, z3)
 
 
 @pytest.fixture(scope="module")

@@ -90,7 +90,9 @@ def fly(
     from cnmhe.sim import environment_scenario, training_scenario
 
     try:
-        m = resolve_method(method, model=model, bank=bank)
+        from cnmhe.world import environment as _env
+
+        m = resolve_method(method, model=model, bank=bank, env=_env(env))
         from cnmhe.dynamics import vehicle as get_vehicle
         from cnmhe.experiments._fly import loop_config
 
@@ -246,6 +248,172 @@ def replay(
             console.print(f"[yellow]{f['name']}:[/] {w}")
     console.print(f"wrote {out}/summary.json, summary.md, rmse.png and {len(result.flights)} "
                   "estimate file(s)")
+
+
+def _train_config(loss: str, episodes: int, samples: int, net: str):
+    from cnmhe.learning._losses import LossConfig
+    from cnmhe.learning._train import TrainConfig
+
+    return TrainConfig(max_episodes=episodes, samples=samples, net=net,
+                       loss=LossConfig(kind=loss))
+
+
+@app.command()
+def train(
+    context: str = typer.Option(..., help="context to train on (see `cnmhe contexts`); 'all' "
+                                          "trains every context at once"),
+    out: Path = typer.Option(Path("runs/bank"), help="bank folder: models go to OUT/models"),
+    resume: bool = typer.Option(False, help="continue from OUT/checkpoints"),
+    loss: str = typer.Option("supervised", help="paper (Eq. 8 vs reference), blend (0.6 ref + "
+                                                "0.4 measurement) or supervised (true force)"),
+    episodes: int = typer.Option(20, help="most episodes (each = the context's 5 flights)"),
+    samples: int = typer.Option(5, help="training flights per episode"),
+    net: str = typer.Option("weightnet", help="weightnet (NeuroMHE) or fixed (one theta)"),
+):
+    """Train a NeuroMHE model (Algorithm 1's inner loop) and write OUT/models/<context>.cnmhe
+    with its training curve (OUT/models/<context>.curve.png)."""
+    from cnmhe.learning._train import save_trained, train_contexts
+    from cnmhe.world import CONTEXT_NAMES, context_by_name
+
+    try:
+        names = list(CONTEXT_NAMES) if context == "all" else [context_by_name(context).name]
+        cfg = _train_config(loss, episodes, samples, net)
+    except ValueError as exc:
+        _fail(str(exc))
+    total = cfg.max_episodes * cfg.samples
+    with _progress() as bar:
+        task = bar.add_task(f"training {', '.join(names)} (first flight compiles)", total=total)
+        results = train_contexts(names, cfg, checkpoint_dir=out / "checkpoints" / context,
+                                 resume=resume,
+                                 progress=lambda m, d, n: bar.update(task, completed=d,
+                                                                     description=m))
+    from cnmhe.report._training import plot_training_curve
+
+    for name, r in results.items():
+        path = save_trained(out / "models" / f"{name}.cnmhe", r)
+        plot_training_curve(r.curve, out / "models" / f"{name}.curve.png", title=name)
+        last = r.curve[-1]["mean_loss"]
+        console.print(f"{name}: {len(r.curve)} episodes, final mean loss {last:.4g}, "
+                      f"{'converged' if r.converged else 'episode cap reached'}; wrote {path}")
+
+
+@app.command()
+def select(
+    budget: int = typer.Option(3, help="K, the number of contexts to train"),
+    out: Path = typer.Option(Path("runs/bank"), help="bank folder"),
+    executor: str = typer.Option("local", help="serial, local (processes) or ray"),
+    workers: int = typer.Option(2, help="parallel jobs"),
+    full: bool = typer.Option(False, help="train every context (for OneContext and "
+                                          "FullContext) and choose K from the full table"),
+    seeds: int = typer.Option(2, help="validation seeds per cell of V"),
+    loss: str = typer.Option("supervised", help="training loss (see `cnmhe train`)"),
+    episodes: int = typer.Option(20, help="most training episodes per context"),
+    samples: int = typer.Option(5, help="training flights per episode"),
+    beta: float = typer.Option(1.0, help="exploration weight of Eq. 7 (paper 1.0)"),
+    alpha: str = typer.Option("paper", help="gap slope: paper (1e-3) or fitted"),
+):
+    """Contextual NeuroMHE (Algorithm 1): GP-select K contexts, train each, fill V; write the
+    bank (models, V.json/csv/png, manifest.json with the selection trace)."""
+    from cnmhe.contextual import SelectionConfig
+    from cnmhe.experiments import EXECUTORS
+    from cnmhe.experiments._bankbuild import build_bank
+
+    try:
+        if executor not in EXECUTORS:
+            raise ValueError(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+        cfg = _train_config(loss, episodes, samples, "weightnet")
+        sel = SelectionConfig(beta=beta, alpha_mode=alpha)
+        if workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {workers}")
+    except ValueError as exc:
+        _fail(str(exc))
+    import sys
+
+    try:
+        with console.status("building the bank ...") as status:
+            res = build_bank(out, budget, cfg.as_dict(), full=full, seeds=seeds,
+                             executor=executor, workers=workers, selection=sel,
+                             command=" ".join(["cnmhe", *sys.argv[1:]]),
+                             progress=lambda m: status.update(m))
+    except ValueError as exc:
+        _fail(str(exc))
+    console.print(f"GP picks (K={budget}): {res['selection']['gp']['names'][:budget]}")
+    _print_table(res["table"])
+    console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")
+
+
+def _print_table(V) -> None:
+    import numpy as np
+
+    from cnmhe.report import short_name
+    from cnmhe.world import CONTEXTS
+
+    t = Table(title=f"V: {V.metric} (rows: models by training context; lower is better)")
+    t.add_column("model")
+    for c in V.context_names:
+        t.add_column(short_name(CONTEXTS[[x.name for x in CONTEXTS].index(c)]), justify="right")
+    vals = np.asarray(V.values)
+    best = np.nanargmin(vals, axis=0)
+    for i, m in enumerate(V.model_names):
+        cells = [(f"[bold]{v:.4f}[/]" if best[j] == i else f"{v:.4f}")
+                 for j, v in enumerate(vals[i])]
+        t.add_row(m, *cells)
+    console.print(t)
+
+
+@app.command()
+def table(bank: Path = typer.Argument(..., help="bank folder")):
+    """Print the performance table V of a bank and draw it (BANK/V.png)."""
+    from cnmhe.contextual import plot_table
+    from cnmhe.contextual._bank import load_bank
+
+    try:
+        b = load_bank(bank)
+    except ValueError as exc:
+        _fail(str(exc))
+    if b.table is None:
+        _fail(f"bank {bank} has no table V")
+    _print_table(b.table)
+    plot_table(b.table, bank / "V.png")
+    console.print(f"best on average (OneContext): {b.table.best_on_average()}; drew {bank}/V.png")
+
+
+@app.command()
+def reproduce(
+    quick: bool = typer.Option(False, help="shorter training and fewer seeds (same methods, "
+                                           "same grid)"),
+    out: Path = typer.Option(Path("runs/reproduce"), help="output folder"),
+    executor: str = typer.Option("local", help="serial, local (processes) or ray"),
+    workers: int = typer.Option(2, help="parallel jobs"),
+    seeds: int = typer.Option(None, help="flight seeds per cell (default 5, quick 2)"),
+):
+    """The paper's evaluation in simulation: train, select K = 3, fly every method x
+    environment x trajectory x seed, write report.md / report.html with Table I and figures."""
+    from cnmhe.experiments import EXECUTORS
+    from cnmhe.experiments._reproduce import reproduce as run
+
+    if executor not in EXECUTORS:
+        _fail(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+    if seeds is not None and seeds < 2:
+        _fail(f"--seeds must be >= 2 (an interval needs two), got {seeds}")
+    t0 = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task("reproduce", total=None)
+
+        def say(msg):
+            bar.update(task, description=msg)
+            console.log(msg)
+
+        def flights(desc, done, total):
+            bar.update(task, completed=done, total=total)
+
+        try:
+            run(out, quick=quick, seeds=seeds, executor=executor, workers=workers, say=say,
+                bar=flights)
+        except ValueError as exc:
+            _fail(str(exc))
+    console.print(f"done in {time.perf_counter() - t0:.0f} s: report at {out}/report.md and "
+                  f"{out}/report.html")
 
 
 def _progress():

@@ -47,7 +47,7 @@ class ModelBank:
 
 
 def write_manifest(root: str | Path, contexts: list[str], *, table: PerformanceTable | None = None,
-                   selection: dict | None = None, notes: dict | None = None) -> Path:
+                   selection: dict | None = None, notes: dict | None = None, **extra) -> Path:
     """Write manifest.json (and V.json / V.csv) for the models already in root/models."""
     root = Path(root)
     entries = []
@@ -60,7 +60,7 @@ def write_manifest(root: str | Path, contexts: list[str], *, table: PerformanceT
         table.save(root / "V.json")
         table.save(root / "V.csv")
     manifest = {"format": BANK_FORMAT, "models": entries, "selection": selection or {},
-                "notes": notes or {}, "has_table": table is not None}
+                "notes": notes or {}, "has_table": table is not None, **extra}
     path = root / "manifest.json"
     atomic_write_text(path, json.dumps(manifest, indent=1, default=_jsonable))
     return path

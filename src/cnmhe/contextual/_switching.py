@@ -7,7 +7,9 @@ theta of the next solve, never resets the estimator. Modes (static):
   sets theta (Contextual NeuroMHE with a K-model bank);
 - "map": the environment's quadrant label of the measured position names the context;
 - "oracle": the true context (FullContext; simulation only);
-- "single": always model 0 (OneContext).
+- "single": the model V's best_model gives context 0 (OneContext: fill best_model with the one
+  model's index).
+The mode is data (mode_id), so every mode runs the same compiled loop.
 """
 
 from __future__ import annotations
@@ -62,11 +64,7 @@ class BankEstimator(eqx.Module):
     quadrants: jnp.ndarray
     bounds_lo: jnp.ndarray
     bounds_hi: jnp.ndarray
-    mode: str = eqx.field(static=True, default="recognise")
-
-    def __check_init__(self):
-        if self.mode not in MODES:
-            raise ValueError(f"BankEstimator.mode = {self.mode!r}; allowed: {MODES}")
+    mode_id: jnp.ndarray  # () index into MODES: data, so every mode shares one compiled loop
 
     @classmethod
     def from_nets(cls, nets: list, best_model, rec: RecognizerConfig, *, mode="recognise",
@@ -83,27 +81,28 @@ class BankEstimator(eqx.Module):
             raise ValueError("every network of a bank must have the same architecture")
         stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[p[0] for p in parts])
         cfg = cfg or MHEConfig()
+        if mode not in MODES:
+            raise ValueError(f"BankEstimator mode = {mode!r}; allowed: {MODES}")
         return cls(cfg, weightmap or WeightMap(horizon=cfg.horizon), stacked, parts[0][1],
                    jnp.asarray(best), rec, jnp.asarray(quadrants, jnp.int32),
-                   jnp.asarray(bounds[0], float), jnp.asarray(bounds[1], float), mode)
+                   jnp.asarray(bounds[0], float), jnp.asarray(bounds[1], float),
+                   jnp.asarray(MODES.index(mode), jnp.int32))
 
     def init(self, x0=None) -> BankState:
         z = jnp.asarray(self.rec.initial, jnp.int32)
         return BankState(mhe_init(self.cfg), rec_init(self.rec), z, self.best_model[z])
 
     def _context(self, st: BankState, info):
-        if self.mode == "recognise":
-            return st.rec.current
-        if self.mode == "map":
-            return quadrant_context(self.quadrants, self.bounds_lo, self.bounds_hi, info.p_meas)
-        if self.mode == "oracle":
-            return jnp.clip(jnp.asarray(info.context, jnp.int32), 0,
-                            self.best_model.shape[0] - 1)
-        return jnp.asarray(0, jnp.int32)
+        by_mode = jnp.stack([
+            st.rec.current,
+            quadrant_context(self.quadrants, self.bounds_lo, self.bounds_hi, info.p_meas),
+            jnp.clip(jnp.asarray(info.context, jnp.int32), 0, self.best_model.shape[0] - 1),
+            jnp.asarray(0, jnp.int32)]).astype(jnp.int32)
+        return by_mode[self.mode_id]
 
     def update(self, st: BankState, meas, info):
-        ctx = self._context(st, info).astype(jnp.int32)
-        model = jnp.where(self.mode == "single", 0, self.best_model[ctx]).astype(jnp.int32)
+        ctx = self._context(st, info)
+        model = self.best_model[ctx].astype(jnp.int32)
         params = jax.tree.map(lambda p: p[model], self.params)
         net = eqx.combine(params, self.static_net)
         theta = self.weightmap(net(measured_features(st.mhe, meas)))

@@ -55,7 +55,10 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
 
     Args:
         params, dt: the model (as for the solver).
-        window: the problem data, including X_bar = d xbar / dtheta (12, 25).
+        window: the problem data, including X_bar = d xbar / dtheta (12, 25), a previous
+            window's output of this function: it has the block structure (a chain's rows are
+            zero outside the chain's columns, the rotational rows outside theirs), which is
+            assumed, not checked.
         theta: (25,) the weights the window was solved with.
         x, w, lam: the solver's solution; it must be converged (the derivation assumes the KKT
             conditions hold).

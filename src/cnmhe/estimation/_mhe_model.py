@@ -18,7 +18,8 @@ translational chains (v_i, d_f,i; noise w_f,i), one per world axis, each linear 
 constant Jacobians, and one rotational block (omega_b, d_t; noise w_t), the only nonlinear part.
 Every cross term of df/dx, df/dw and d2f between them is zero, and the weights are diagonal, so
 the solver and the gradient run their recursions on 2-state and 6-state blocks (`split_state`)
-instead of 12-state matrices: exact, and much cheaper.
+instead of 12-state matrices: exact, and much cheaper. The rotational block's step and its
+derivatives are in `_mhe_rot.py`.
 
 A transition also carries an `active` weight a in {0, 1}: x_next = x + a (rk4(x) - x). An inactive
 transition is the identity; it pads the window before it has filled (see `_mhe.py`).
@@ -99,39 +100,6 @@ def step(params: ModelParams, x: Float[Array, "12"], u: TransitionInputs, w: Flo
     return x + u.active * (x_rk4 - x)
 
 
-def _gyro_coeffs(params: ModelParams):
-    """k with (omega x J omega) / J = -k * (omega_y omega_z, omega_z omega_x, omega_x omega_y).
-
-    J is diagonal (principal axes), so the gyroscopic term has these three products only.
-    """
-    J1, J2, J3 = params.inertia[0], params.inertia[1], params.inertia[2]
-    return jnp.stack([(J2 - J3) / J1, (J3 - J1) / J2, (J1 - J2) / J3])
-
-
-def rot_step(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
-             wt: Float[Array, "3"], dt: float) -> Float[Array, "6"]:
-    """The rotational block of `step`: z = (omega_b, d_t), noise w_t (the same RK4).
-
-    omega' = J^-1 (M + d_t) + k * (omega_y omega_z, omega_z omega_x, omega_x omega_y), the
-    diagonal-inertia form of J^-1 (M + d_t - omega x J omega).
-    """
-    Jinv = 1.0 / params.inertia
-    k = _gyro_coeffs(params)
-    m_acc = u.M_b * Jinv
-
-    def om_dot(o, t):
-        return m_acc + t * Jinv + k * jnp.stack([o[1] * o[2], o[2] * o[0], o[0] * o[1]])
-
-    om, tau = z[:3], z[3:]
-    t2 = tau + 0.5 * dt * wt
-    g1 = om_dot(om, tau)
-    g2 = om_dot(om + 0.5 * dt * g1, t2)
-    g3 = om_dot(om + 0.5 * dt * g2, t2)
-    g4 = om_dot(om + dt * g3, tau + dt * wt)
-    d_om = (dt / 6.0) * (g1 + 2.0 * g2 + 2.0 * g3 + g4)
-    return z + u.active * jnp.concatenate([d_om, dt * wt])
-
-
 def trans_jacobians(params: ModelParams, active: Float[Array, ""], dt: float
                     ) -> tuple[Float[Array, "2 2"], Float[Array, "2 1"]]:
     """F (2, 2), G (2, 1) of every translational chain (v_i, d_f,i), in closed form.
@@ -143,60 +111,6 @@ def trans_jacobians(params: ModelParams, active: Float[Array, ""], dt: float
     F = jnp.stack([jnp.stack([1.0 + 0 * h, h / params.mass]), jnp.stack([0 * h, 1.0 + 0 * h])])
     G = jnp.stack([h * dt / (2.0 * params.mass), h])[:, None]
     return F, G
-
-
-def rot_jacobians(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
-                  wt: Float[Array, "3"], dt: float
-                  ) -> tuple[Float[Array, "6 6"], Float[Array, "6 3"]]:
-    """F (6, 6), G (6, 3) of the rotational block: the RK4 stages differentiated by hand.
-
-    The tangents of each stage with respect to zeta = (omega, d_t, w_t) follow the stage
-    itself: d(omega')= J^-1 d(d_t) + k * (omega_z d(omega_y) + omega_y d(omega_z), ...), and
-    the d_t stages are d_t + c dt w_t. The same numbers as jax.jacfwd of `rot_step` (a test
-    checks), several times cheaper batched.
-    """
-    Jinv = 1.0 / params.inertia
-    k = _gyro_coeffs(params)
-    m_acc = u.M_b * Jinv
-    eye3 = jnp.eye(3, dtype=z.dtype)
-    zero3 = jnp.zeros((3, 3), z.dtype)
-
-    def om_dot(o, t):
-        return m_acc + t * Jinv + k * jnp.stack([o[1] * o[2], o[2] * o[0], o[0] * o[1]])
-
-    def tangent(o, Do, Dt):
-        # d(omega') for tangent rows Do, Dt of shape (3, 9).
-        prod = jnp.stack([o[2] * Do[1] + o[1] * Do[2], o[0] * Do[2] + o[2] * Do[0],
-                          o[1] * Do[0] + o[0] * Do[1]])
-        return Dt * Jinv[:, None] + k[:, None] * prod
-
-    om, tau = z[:3], z[3:]
-    t2 = tau + 0.5 * dt * wt
-    Do1 = jnp.concatenate([eye3, zero3, zero3], 1)
-    Dt1 = jnp.concatenate([zero3, eye3, zero3], 1)
-    Dt2 = jnp.concatenate([zero3, eye3, 0.5 * dt * eye3], 1)
-    Dt4 = jnp.concatenate([zero3, eye3, dt * eye3], 1)
-    g1, G1 = om_dot(om, tau), tangent(om, Do1, Dt1)
-    o2, Do2 = om + 0.5 * dt * g1, Do1 + 0.5 * dt * G1
-    g2, G2 = om_dot(o2, t2), tangent(o2, Do2, Dt2)
-    o3, Do3 = om + 0.5 * dt * g2, Do1 + 0.5 * dt * G2
-    g3, G3 = om_dot(o3, t2), tangent(o3, Do3, Dt2)
-    o4, Do4 = om + dt * g3, Do1 + dt * G3
-    G4 = tangent(o4, Do4, Dt4)
-    D_om = (dt / 6.0) * (G1 + 2.0 * G2 + 2.0 * G3 + G4)  # d(omega+ - omega)/dzeta
-    D = jnp.concatenate([D_om, Dt4 - Dt1], 0) * u.active  # rows of d(z+ - z)/dzeta
-    return jnp.eye(6, dtype=z.dtype) + D[:, :6], D[:, 6:]
-
-
-def rot_costate_hessian(params: ModelParams, z: Float[Array, "6"], u: TransitionInputs,
-                        wt: Float[Array, "3"], lam: Float[Array, "6"], dt: float
-                        ) -> Float[Array, "9 9"]:
-    """d2(lam^T f_rot)/dzeta2, zeta = (omega_b, d_t, w_t): the only nonzero lambda^T d2f."""
-    def lam_f(zeta):
-        return lam @ rot_step(params, zeta[:6], u, zeta[6:], dt)
-
-    # Forward over forward: the same numbers as jax.hessian, and it compiles twice as fast.
-    return jax.jacfwd(jax.jacfwd(lam_f))(jnp.concatenate([z, wt]))
 
 
 def split_state(a: Array, axis: int = -1) -> tuple[Array, Array]:

@@ -53,7 +53,9 @@ class FrameInfo(NamedTuple):
     Attributes:
         t: () s. p_meas: (3,) measured position of the newest packet (overhead camera / EKF).
         ref_p, ref_v: (3,) reference position and velocity at t.
-        F_true_w, tau_true_b: (3,) true disturbance (NaN when unknown).
+        F_true_w, tau_true_b: (3,) true disturbance: in simulation the aerodynamic force and
+            torque the plant applied over the last frame, on a log its reference force; NaN
+            when unknown.
         context: () int, true context index (-1 when unknown).
     """
 

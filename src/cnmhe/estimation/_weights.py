@@ -83,7 +83,7 @@ def check_theta(theta) -> np.ndarray:
     t = np.asarray(theta, dtype=np.float64)
     if t.shape != (N_THETA,):
         raise ValueError(f"theta must have shape (25,), got {t.shape}")
-    for i, (name, value) in enumerate(zip(THETA_NAMES, t, strict=True)):
+    for i, (name, value) in enumerate(zip(THETA_NAMES, t.tolist(), strict=True)):
         if i in (I_GR, I_GQ):
             if not (np.isfinite(value) and 0.0 < value <= 1.0):
                 raise ValueError(f"theta[{i}] ({name}) = {value!r}: a forgetting factor must lie "

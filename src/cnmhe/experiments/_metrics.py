@@ -26,7 +26,8 @@ def flight_metrics(rec: FlightRecord, *, has_estimate: bool, context_names=None)
         context_names: optional names for the per-context breakdown.
     Returns:
         dict with rmse_ape, max_ape (m; None when crashed), crashed, crash_time_s, duration_s,
-        force_rmse (N; None when no estimate or crashed), torque_rmse, per_context (name ->
+        force_rmse (N, against the aerodynamic force; None when no estimate or crashed),
+        torque_rmse, residual_rmse (N, against the residual force F_res_w), per_context (name ->
         RMSE APE over the frames spent in it), n_frames, uplink_loss, downlink_loss.
     """
     t = np.asarray(rec.t)
@@ -49,8 +50,9 @@ def flight_metrics(rec: FlightRecord, *, has_estimate: bool, context_names=None)
         dtau = np.asarray(rec.tau_est_b) - np.asarray(rec.tau_true_b)
         out["force_rmse"] = _rmse(dF)
         out["torque_rmse"] = _rmse(dtau)
+        out["residual_rmse"] = _rmse(np.asarray(rec.F_est_w) - np.asarray(rec.F_res_w))
     else:
-        out["force_rmse"] = out["torque_rmse"] = None
+        out["force_rmse"] = out["torque_rmse"] = out["residual_rmse"] = None
     per = {}
     ctx = np.asarray(rec.context)
     if valid:

@@ -141,7 +141,7 @@ def record_to_log(record, params, context: str, *, packets: Packets | None = Non
         mode = "packets (exactly what the off-board estimator received)"
     F_res = None
     if measured_force:
-        F_res = _shift(record.F_true_w, L + 1, np.asarray(record.F_true_w)[0])
+        F_res = _shift(record.F_res_w, L + 1, np.asarray(record.F_res_w)[0])
     meta = LogMeta.from_vehicle(params, context, source="cnmhe simulator", notes={
         "rows": "packets received off board, one per 50 Hz frame", "export": mode,
         "downlink_latency_frames": L,

@@ -67,8 +67,9 @@ def read_meta(path: str | Path) -> tuple[dict, bytes]:
     try:
         with zipfile.ZipFile(path) as z:
             names = set(z.namelist())
-            if {"meta.json", "weights.eqx"} - names:
-                raise ValueError(f"model file {path} lacks {sorted({'meta.json', 'weights.eqx'} - names)}")
+            lacking = sorted({"meta.json", "weights.eqx"} - names)
+            if lacking:
+                raise ValueError(f"model file {path} lacks {lacking}: not a model file")
             meta = json.loads(z.read("meta.json"))
             blob = z.read("weights.eqx")
     except (zipfile.BadZipFile, EOFError, OSError) as exc:

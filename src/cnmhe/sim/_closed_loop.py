@@ -109,7 +109,13 @@ def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, k, carry: _Onboard, xs):
     plant = jax.tree.map(lambda new, old: jnp.where(crashed, old, new), plant, carry.plant)
     new = _Onboard(plant, sens, ekf, gust, f_applied, crashed)
     M_applied = (cfg.geom.allocation @ thrusts)[1:]
-    return new, (out.F_aero_w, out.tau_aero_b, f_applied, M_applied)
+    # The residual the estimator's model sees: everything but gravity and the commanded thrust
+    # and moment, i.e. the aerodynamic wrench plus what the motors' lag and limits add.
+    wrench = cfg.geom.allocation @ out.thrusts
+    b3 = quat_to_rot(carry.plant.q_wb)[:, 2]
+    F_res = out.F_aero_w + (wrench[0] - f_applied) * b3
+    tau_res = out.tau_aero_b + wrench[1:] - M_applied
+    return new, (out.F_aero_w, out.tau_aero_b, f_applied, M_applied, F_res, tau_res)
 
 
 class LoopCarry(NamedTuple):
@@ -163,10 +169,11 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     # on-board: ticks_per_frame ticks at 500 Hz
     ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)),
              jax.random.normal(k_g, (n_ticks,) + on.gust.shape))
-    on_new, (F_a, tau_a, f_t, M_t) = jax.lax.scan(
+    on_new, (F_a, tau_a, f_t, M_t, F_r, tau_r) = jax.lax.scan(
         lambda cc, x: _tick(cfg, sc, up_in, k, cc, x), on, ticks)
     down_out = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))
     F_mean, tau_mean = F_a.mean(0), tau_a.mean(0)
+    F_res, tau_res = F_r.mean(0), tau_r.mean(0)
     s = on.plant
     rec = FlightRecord(
         t=k * cfg.frame_dt, p_w=s.p_w, v_w=s.v_w, q_wb=s.q_wb, omega_b=s.omega_b,
@@ -174,7 +181,7 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
         tau_true_b=tau_mean, F_est_w=F_est, tau_est_b=tau_est, f_cmd=f_t.mean(),
         M_cmd=M_t.mean(0), wind_w=wind_at(sc.field, on.gust, s.p_w[None])[0],
         context=info.context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down,
-        est_tag=jnp.asarray(tag, jnp.int32))
+        est_tag=jnp.asarray(tag, jnp.int32), F_res_w=F_res, tau_res_b=tau_res)
     return LoopCarry(on_new, est, qu, qd, down_out, F_mean, tau_mean, c.key), rec
 
 

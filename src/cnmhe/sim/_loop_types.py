@@ -115,6 +115,9 @@ class FlightRecord(NamedTuple):
         wind_w: wind at the body centre, m/s.
         context: active context index (from the flight space's quadrant labels).
         crashed: sticky crash flag; uplink_ok, downlink_ok: packet delivered this frame.
+        F_res_w, tau_res_b: the residual wrench in the estimator's model (F_true_w plus the
+            thrust the motors' lag and limits add beyond the commanded thrust; the same for the
+            moment), mean over the frame: what an IMU-based reference force measures on a log.
         est_tag: what the estimator reports about itself (the recognised context of a model
             bank), -1 when it reports nothing.
     """
@@ -139,3 +142,5 @@ class FlightRecord(NamedTuple):
     uplink_ok: Bool[Array, " T"]
     downlink_ok: Bool[Array, " T"]
     est_tag: Int[Array, " T"]
+    F_res_w: Float[Array, "T 3"]
+    tau_res_b: Float[Array, "T 3"]

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.sim._closed_loop import init_carry, run_frames
-from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
+from cnmhe.sim._loop_types import LoopConfig, Scenario
 
 # The simulator draws its noise from XLA's RngBitGenerator ("rbg" keys): at 500 Hz for a batch of
 # drones the threefry hash took about 40 % of the loop. Runs stay bit-for-bit reproducible for a

@@ -1,0 +1,171 @@
+"""Speed of the MHE, its analytic gradient and a NeuroMHE training step (N = 10 by default).
+
+Prints a table of ms per call (median of repeats, after warm-up, with block_until_ready) and
+steps/s, single and batched (vmap over B windows), and writes a JSON summary with --json:
+
+    python benchmarks/bench_mhe.py --json runs/bench_mhe.json
+
+Keys: solve_grad_ms_single, estimator_steps_per_s_batched, train_step_ms_single (the lead
+adds train_context_s), solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop
+runs it), plus every row of the table. The windows come from a synthetic flight
+of the MHE's own model (hover with sinusoidal rates, noisy measurements), so that every solve
+is a realistic warm-started one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+
+import cnmhe  # noqa: F401  (float64)
+from cnmhe.estimation._mhe import (
+    MHEConfig,
+    measured_features,
+    mhe_init,
+    mhe_sensitivity,
+    mhe_step,
+    mhe_step_and_sensitivity,
+)
+from cnmhe.estimation._mhe_model import ModelParams, TransitionInputs, step
+from cnmhe.estimation._protocol import DownlinkMeas
+from cnmhe.estimation._weights import WeightMap, default_theta
+from cnmhe.learning._loss import blend_target, loss_and_grad
+from cnmhe.learning._weightnet import WeightNet
+
+
+def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0) -> DownlinkMeas:
+    """T packets of a hover with sinusoidal body rates and a constant wind force."""
+    params = ModelParams.from_vehicle(cfg.vehicle)
+    m, J = params.mass, params.inertia
+    key = jax.random.PRNGKey(seed)
+
+    def body(x, t):
+        M = J * (-5.0 * x[6:9] + 5.0 * jnp.array([jnp.sin(3 * t), jnp.cos(2 * t), jnp.sin(t)]))
+        u = TransitionInputs(jnp.asarray(m * 9.81), M, jnp.eye(3), jnp.asarray(1.0))
+        x = step(params, x, u, jnp.zeros(6), cfg.dt)
+        x = x.at[0:3].multiply(0.98)  # keep the velocity bounded (a crude position loop)
+        return x, (x, M)
+
+    x0 = jnp.zeros(12).at[3:6].set(jnp.array([0.02, -0.01, 0.0]))
+    xs, Ms = jax.lax.scan(body, x0, jnp.arange(T) * cfg.dt)[1]
+    noise = 0.02 * jax.random.normal(key, (T, 6))
+    q = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (T, 1))
+    return DownlinkMeas(xs[:, :3] + noise[:, :3], xs[:, 6:9] + noise[:, 3:], q,
+                        jnp.full(T, m * 9.81), Ms, jnp.ones(T, bool))
+
+
+def timed(fn, *args, repeats: int) -> float:
+    """Median wall time of fn(*args) in ms after two warm-up calls."""
+    for _ in range(2):
+        jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--horizon", type=int, default=10, help="N (the window has N + 1 samples)")
+    ap.add_argument("--iterations", type=int, default=3, help="Gauss-Newton iterations")
+    ap.add_argument("--batch", type=int, default=256, help="windows per batched call")
+    ap.add_argument("--repeats", type=int, default=200, help="timed calls per single row")
+    ap.add_argument("--json", type=Path, default=None, help="write the summary here")
+    args = ap.parse_args(argv)
+    if args.horizon < 1 or args.batch < 1 or args.repeats < 1:
+        ap.error("--horizon, --batch and --repeats must be positive")
+
+    cfg = MHEConfig(horizon=args.horizon, iterations=args.iterations)
+    wm = WeightMap(horizon=cfg.horizon, r11=cfg.r11)
+    theta = jnp.asarray(default_theta(cfg.dt))
+    net = WeightNet.scaled(jax.random.PRNGKey(0), default_theta(cfg.dt), wm)
+    opt = optax.adam(1e-4)
+    opt_state = opt.init(eqx.filter(net, eqx.is_array))
+    W = jnp.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+
+    # A warm estimator state (full window), and one more packet to step with.
+    packets = synthetic_packets(cfg, 3 * (cfg.horizon + 1) + 1)
+    state = mhe_init(cfg)
+    warm = jax.jit(lambda s, m: mhe_step(cfg, s, m, theta))
+    for k in range(packets.f.shape[0] - 1):
+        state, _ = warm(state, jax.tree.map(lambda a, k=k: a[k], packets))
+    meas = jax.tree.map(lambda a: a[-1], packets)
+    _, sol = warm(state, meas)
+
+    def train_step(net, opt_state, state, meas):
+        features = measured_features(state, meas)
+        theta_n = wm(net(features))
+        state, sol, X = mhe_step_and_sensitivity(cfg, state, meas, theta_n)
+        target = blend_target(jnp.zeros_like(sol.window.y), sol.window.y)
+        L, grads = loss_and_grad(net, wm, features, sol, X, target, W)
+        updates, opt_state = opt.update(grads, opt_state, eqx.filter(net, eqx.is_array))
+        return eqx.apply_updates(net, updates), opt_state, state, L
+
+    fns = {
+        "solve": (lambda s, m: mhe_step(cfg, s, m, theta), (state, meas)),
+        "gradient": (lambda so: mhe_sensitivity(cfg, so, theta), (sol,)),
+        "solve+gradient": (lambda s, m: mhe_step_and_sensitivity(cfg, s, m, theta),
+                           (state, meas)),
+        "train step": (train_step, (net, opt_state, state, meas)),
+    }
+    # The same steps as the closed loop runs them: a lax.scan over S packets, per step. The jit
+    # call of a single step also pays the dispatch of its ~40 input and output buffers.
+    S = 100
+    seq = jax.tree.map(lambda a: jnp.broadcast_to(a, (S,) + a.shape), meas)
+    scans = {
+        "solve": lambda s, ms: jax.lax.scan(
+            lambda c, m: (mhe_step(cfg, c, m, theta)[0], None), s, ms)[0],
+        "solve+gradient": lambda s, ms: jax.lax.scan(
+            lambda c, m: (mhe_step_and_sensitivity(cfg, c, m, theta)[0], None), s, ms)[0],
+        "train step": lambda n, o, s, ms: jax.lax.scan(
+            lambda c, m: (train_step(*c, m)[:3], None), (n, o, s), ms)[0],
+    }
+    scan_args = {"solve": (state, seq), "solve+gradient": (state, seq),
+                 "train step": (net, opt_state, state, seq)}
+    B = args.batch
+    batch = lambda t: jax.tree.map(lambda a: jnp.broadcast_to(a, (B,) + a.shape), t)
+    rows = []
+    for name, (fn, fargs) in fns.items():
+        single = timed(jax.jit(fn), *fargs, repeats=args.repeats)
+        in_scan = (timed(jax.jit(scans[name]), *scan_args[name], repeats=10) / S
+                   if name in scans else float("nan"))
+        bargs = tuple(batch(a) for a in fargs)  # train step: B independent learners
+        batched = timed(jax.jit(jax.vmap(fn)), *bargs, repeats=max(5, args.repeats // 20))
+        rows.append({"name": name, "single_ms": single, "in_scan_ms": in_scan,
+                     "batched_ms": batched, "batched_per_s": 1e3 * B / batched})
+
+    print(f"MHE benchmark: N = {cfg.horizon}, {cfg.iterations} Gauss-Newton iterations, "
+          f"batch {B}, {jax.devices()[0].platform}, {jax.device_count()} device(s); "
+          "median ms per call")
+    print(f"{'':16s} {'single':>9s} {'in scan':>9s} {'batch':>9s} {'batch /s':>10s}")
+    for r in rows:
+        print(f"{r['name']:16s} {r['single_ms']:9.3f} {r['in_scan_ms']:9.3f} "
+              f"{r['batched_ms']:9.2f} {r['batched_per_s']:10.0f}")
+    by = {r["name"]: r for r in rows}
+    summary = {
+        "solve_grad_ms_single": by["solve+gradient"]["single_ms"],
+        "solve_grad_ms_in_scan": by["solve+gradient"]["in_scan_ms"],
+        "estimator_steps_per_s_batched": by["solve"]["batched_per_s"],
+        "train_step_ms_single": by["train step"]["single_ms"],
+        "horizon": cfg.horizon, "iterations": cfg.iterations, "batch": B, "rows": rows,
+    }
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        tmp = args.json.with_suffix(args.json.suffix + ".tmp")
+        tmp.write_text(json.dumps(summary, indent=2))
+        tmp.replace(args.json)  # atomic
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,184 @@
+"""The contextual pipeline: evaluate trained models on every context (the table V), fit the
+recogniser, choose K contexts (GP, random, k-median), and build the deployed estimators of the
+paper's methods (OneContext, K-Context, FullContext)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from cnmhe.contextual import ContextSpace, PerformanceTable, SelectionConfig, select_contexts
+from cnmhe.contextual._baselines import kmedian_greedy, random_order
+from cnmhe.contextual._recognizer import RecognizerConfig, fit_prototypes, wind_estimate
+from cnmhe.contextual._switching import BankEstimator
+from cnmhe.dynamics import crazyflie21
+from cnmhe.estimation._weights import WeightMap
+from cnmhe.experiments._methods import Method
+from cnmhe.learning._artifact import load_model
+from cnmhe.learning._nets import build_net
+from cnmhe.learning._train import TRAIN_FRAMES
+from cnmhe.sim import (
+    LoopConfig,
+    sim_keys,
+    simulate,
+    stack_estimators,
+    stack_scenarios,
+    training_scenario,
+)
+from cnmhe.world import CONTEXTS, context_by_name
+
+VAL_SEED_BASE = 5_000  # V and the recogniser's prototypes: neither training nor test seeds
+METRICS = ("rmse_ape", "max_ape", "force_rmse")
+
+
+def load_net(path):
+    """(net, meta) of a model file."""
+    wm = WeightMap()
+    return load_model(path, lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm))
+
+
+def val_seed(context_index: int, k: int) -> int:
+    return VAL_SEED_BASE + 100 * context_index + k
+
+
+def single_estimator(net, rec: RecognizerConfig | None = None) -> BankEstimator:
+    rec = rec or RecognizerConfig.nominal(CONTEXTS, crazyflie21())
+    return BankEstimator.from_nets([net], np.zeros(len(CONTEXTS), np.int32), rec, mode="single")
+
+
+def evaluate_table(nets: list, model_names: list[str], *, contexts=None, seeds: int = 2,
+                   metric: str = "rmse_ape", batch_models: int = 13, seed_base: int | None = None,
+                   progress: Callable[[int, int], None] | None = None
+                   ) -> tuple[PerformanceTable, dict]:
+    """V: every model flown (disturbance-aware, its NeuroMHE feeding the controller) on every
+    context's training line, `seeds` validation seeds each; the cell is the mean metric.
+
+    Returns:
+        (table, extras): extras has per-flight wind estimates for fitting the recogniser and
+        "tables": metric -> PerformanceTable for rmse_ape, max_ape and force_rmse.
+        `seed_base` replaces the validation seeds (e.g. EVAL_SEED_BASE for held-out tests).
+    """
+    from cnmhe.experiments._metrics import flight_metrics
+
+    contexts = list(contexts or [c.name for c in CONTEXTS])
+    ctxs = [context_by_name(c) for c in contexts]
+    loop = LoopConfig.default(disturbance_aware=True)
+    base_sc = {c.name: training_scenario(c.name, n_frames=TRAIN_FRAMES) for c in ctxs}
+    V = np.full((len(nets), len(ctxs)), np.nan)
+    winds, labels, true_winds = [], [], []
+    # Models of one architecture share a compiled batch; other architectures get their own.
+    groups: dict = {}
+    for i, n in enumerate(nets):
+        groups.setdefault(jax.tree.structure(n), []).append(i)
+    per_batch = batch_models * len(ctxs) * seeds
+    batches = []
+    for members in groups.values():
+        jobs = [(i, j, s) for i in members for j in range(len(ctxs)) for s in range(seeds)]
+        batches += [(jobs[a:a + per_batch], len(jobs)) for a in range(0, len(jobs), per_batch)]
+    total = sum(len(b) for b, _ in batches)
+    done = 0
+    vals: dict = {}
+    for part, n_group in batches:
+        pad = per_batch - len(part) if n_group > per_batch else 0
+        full = part + part[:1] * pad
+        est = stack_estimators([single_estimator(nets[i]) for i, _, _ in full])
+        sc = stack_scenarios([base_sc[ctxs[j].name] for _, j, _ in full])
+        seed_of = (lambda c, k: seed_base + 100 * c + k) if seed_base is not None else val_seed
+        keys = sim_keys([seed_of(ctxs[j].index, s) for _, j, s in full])
+        rec = simulate(loop, est, sc, keys, batched=True, per_flight_estimator=True,
+                       chunk_frames=300)
+        for b, (i, j, _s) in enumerate(part):
+            r = type(rec)(*(x[b] for x in rec))
+            m = flight_metrics(r, has_estimate=True)
+            for key in METRICS:
+                value = m[key] if m[key] is not None else np.inf  # crashed: worst
+                vals.setdefault((key, i, j), []).append(value)
+            if model_names[i] == ctxs[j].name:  # own context: data for the recogniser
+                winds.append(np.asarray(wind_estimate(_rec_cfg(), r.v_w, r.F_est_w)))
+                labels.append(ctxs[j].index)
+                true_winds.append(np.asarray(r.wind_w))
+        done += len(part)
+        if progress is not None:
+            progress(done, total)
+    tables, arrays = {}, {}
+    context_set = {c.name for c in CONTEXTS}
+    for key in METRICS:
+        V = np.full((len(nets), len(ctxs)), np.nan)
+        for i in range(len(nets)):
+            for j in range(len(ctxs)):
+                V[i, j] = float(np.mean(vals[(key, i, j)]))
+        arrays[key] = V
+        if not set(model_names) <= context_set:
+            continue  # baselines (untrained, hand-tuned) have no context: arrays only
+        tables[key] = PerformanceTable(
+            V, tuple(model_names), tuple(contexts), metric=key,
+            seeds=tuple(range(seeds)), command="evaluate_table",
+            notes=f"training line per context, seeds {seed_base or VAL_SEED_BASE} + 100 c + k "
+                  "(k < seeds), disturbance-aware control fed by each model's NeuroMHE")
+    return tables.get(metric), {"winds": winds, "labels": labels, "true_winds": true_winds,
+                                "tables": tables, "arrays": arrays}
+
+
+def _rec_cfg() -> RecognizerConfig:
+    return RecognizerConfig.nominal(CONTEXTS, crazyflie21())
+
+
+def fitted_recognizer(extras: dict) -> RecognizerConfig:  # noqa: D401
+    """Prototypes fitted on the own-context validation flights (nominal where none)."""
+    nominal = _rec_cfg()
+    protos = fit_prototypes(extras["winds"], extras["labels"], len(CONTEXTS),
+                            true_wind=extras["true_winds"],
+                            fallback=np.asarray(nominal.prototypes))
+    return eqx.tree_at(lambda r: r.prototypes, nominal, jax.numpy.asarray(protos))
+
+
+def choose_contexts(how: str, V: PerformanceTable, budget: int, *,
+                    space: ContextSpace | None = None, seed: int = 0,
+                    config: SelectionConfig | None = None):
+    """K context indices by "gp" (Algorithm 1 on the rows of V), "random" or "kmedian"."""
+    space = space or ContextSpace.paper()
+    if how == "gp":
+        full = np.asarray(V.values)
+        trace = select_contexts(space, budget, lambda i: full[i], config or SelectionConfig())
+        return list(trace.order), trace
+    if how == "random":
+        return list(random_order(space.n, seed)[:budget]), None
+    if how == "kmedian":
+        return list(kmedian_greedy(np.asarray(space.embedding), budget)), None
+    raise ValueError(f"unknown selection {how!r}; allowed: gp, random, kmedian")
+
+
+def bank_method(name: str, nets_by_context: dict, V: PerformanceTable, picks: list[str], *,
+                mode: str, rec: RecognizerConfig, env=None) -> Method:
+    """A Method flying a bank of the picked contexts' models.
+
+    best_model[c] = the picked model with the lowest V on context c (the paper's Weight Usage);
+    in oracle mode with every context trained, that is the model of c itself.
+    """
+    rows = [list(V.model_names).index(p) for p in picks]
+    sub = np.asarray(V.values)[rows]
+    best = np.argmin(np.where(np.isfinite(sub), sub, np.inf), axis=0)
+    if mode == "oracle" and set(picks) == set(V.context_names):
+        best = np.array([picks.index(c) for c in V.context_names])
+    if mode == "single":
+        best = np.zeros_like(best)
+    # Stack every model the bank has (in V's order) whatever the picks, so that all bank
+    # methods share one compiled loop; best_model only points at the picked ones.
+    names = list(V.model_names)
+    best = np.array([names.index(picks[b]) for b in best], np.int32)
+    # Recogniser and oracle name contexts by their global index: spread V's columns over all
+    # contexts; a context V does not cover gets the picked model that is best on average.
+    fallback = names.index(picks[int(np.argmin(np.nanmean(sub, axis=1)))])
+    best13 = np.full(len(CONTEXTS), fallback, np.int32)
+    for j, c in enumerate(V.context_names):
+        best13[context_by_name(c).index] = best[j]
+    best = best13
+    kw = {}
+    if env is not None:
+        kw = {"quadrants": env.quadrant_contexts, "bounds": (env.bounds_lo, env.bounds_hi)}
+    est = BankEstimator.from_nets([nets_by_context[n] for n in names], best, rec, mode=mode,
+                                  **kw)
+    return Method(name, est, disturbance_aware=True, has_estimate=True)
