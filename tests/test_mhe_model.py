@@ -13,15 +13,13 @@ from cnmhe.estimation._mhe_model import (
     costate_hessian,
     merge_noise,
     merge_state,
-    rot_costate_hessian,
-    rot_jacobians,
-    rot_step,
     split_noise,
     split_state,
     step,
     step_jacobians,
     trans_jacobians,
 )
+from cnmhe.estimation._mhe_rot import rot_costate_hessian, rot_jacobians, rot_step
 from test_mhe_data import DT, MODEL
 
 RNG = np.random.default_rng(7)

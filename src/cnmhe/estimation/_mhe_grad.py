@@ -33,10 +33,9 @@ from cnmhe.estimation._mhe_model import (
     TRANS,
     ModelParams,
     measure,
-    rot_costate_hessian,
-    rot_jacobians,
     trans_jacobians,
 )
+from cnmhe.estimation._mhe_rot import rot_costate_hessian, rot_jacobians
 from cnmhe.estimation._mhe_solver import MHEWindow
 from cnmhe.estimation._weights import weight_schedule
 

@@ -39,13 +39,12 @@ from cnmhe.estimation._mhe_model import (
     measure,
     merge_noise,
     merge_state,
-    rot_jacobians,
-    rot_step,
     split_noise,
     split_state,
     step,
     trans_jacobians,
 )
+from cnmhe.estimation._mhe_rot import rot_jacobians, rot_step
 from cnmhe.estimation._weights import MHEWeights
 
 

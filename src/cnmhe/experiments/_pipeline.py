@@ -83,11 +83,11 @@ def train_models(root: Path, contexts: list[str], config: dict, *, executor: str
     return merged
 
 
-def evaluate_models(root: Path, contexts: list[str], *, seeds: int = 2, executor: str = "local",
+def evaluate_models(root: Path, models: list[str], *, seeds: int = 2, executor: str = "local",
                     workers: int = 2, seed_base: int | None = None,
                     progress: Callable | None = None, contexts: list[str] | None = None) -> dict:
-    """V (every metric) of root/models/<context>.cnmhe on every context, in parallel jobs."""
-    files = [str(root / "models" / f"{c}.cnmhe") for c in contexts]
+    """V (every metric) of root/models/<model>.cnmhe on every context, in parallel jobs."""
+    files = [str(root / "models" / f"{c}.cnmhe") for c in models]
     jobs = [{"model_files": part, "seeds": seeds, "seed_base": seed_base, "contexts": contexts}
             for part in _split(files, workers)]
     results = run_jobs(eval_job, jobs, executor=executor, max_workers=len(jobs),
@@ -99,7 +99,7 @@ def evaluate_models(root: Path, contexts: list[str], *, seeds: int = 2, executor
             rows[name] = {k: np.asarray(v[i]) for k, v in r["arrays"].items()}
         for k in extras:
             extras[k] += [np.asarray(x) for x in r[k]] if k != "labels" else r[k]
-    arrays = {k: np.stack([rows[c][k] for c in contexts]) for k in rows[contexts[0]]}
+    arrays = {k: np.stack([rows[c][k] for c in models]) for k in rows[models[0]]}
     return {"arrays": arrays, **extras}
 
 

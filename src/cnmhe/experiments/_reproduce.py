@@ -100,7 +100,7 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
 
     t1 = time.perf_counter()
     flights = grid_flights(p["envs"], p["trajectories"], seeds=range(p["flight_seeds"]))
-    rows, records = [], {}
+    rows = []
     fdir = out / "flights"
     fdir.mkdir(exist_ok=True)
     key = _hash({"plan": p, "bank": bank.manifest.get("models")})
