@@ -22,6 +22,7 @@ from cnmhe.estimation._weights import (
     check_theta,
     default_theta,
     raw_from_theta,
+    schedule_jacobian,
     theta_from_raw,
     weight_schedule,
 )
@@ -116,3 +117,14 @@ def test_fixed_weights_default():
     np.testing.assert_allclose(theta[3:6], s / 0.01**2)  # prior on the force: 10 mN
     assert 0 < theta[I_GR] < 1 and 0 < theta[I_GQ] < 1
     np.testing.assert_array_equal(fw(jnp.ones(6)), fw(jnp.zeros(6)))  # state-independent
+
+
+@pytest.mark.parametrize("floored", [False, True])
+def test_schedule_jacobian_closed_form(floored):
+    theta = jnp.asarray(default_theta()).at[I_GR].set(0.5).at[I_GQ].set(0.3)
+    if floored:  # a floored P, a floored gamma and R_k floored by gamma^(N-k)
+        theta = theta.at[2].set(-1.0).at[I_GQ].set(0.0).at[14].set(3e-4)
+    ref = jax.jacfwd(weight_schedule)(theta, 10, R11, EPS)
+    got = jax.jit(schedule_jacobian, static_argnums=(1, 2, 3))(theta, 10, R11, EPS)
+    for a, b in zip(got, ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-300)

@@ -37,7 +37,7 @@ from cnmhe.estimation._mhe_model import (
 )
 from cnmhe.estimation._mhe_rot import rot_costate_hessian, rot_jacobians
 from cnmhe.estimation._mhe_solver import MHEWindow
-from cnmhe.estimation._weights import weight_schedule
+from cnmhe.estimation._weights import schedule_jacobian, weight_schedule
 
 _diag = jnp.vectorize(jnp.diag, signature="(n)->(n,n)")
 # Columns of theta that move each block (layout: `_weights.py`). Chain 0 (v_x) has no free R
@@ -66,7 +66,7 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
             derivative (N, 6, 14) (columns `_ROT_COLS`), for tests.
     """
     wts = weight_schedule(theta, horizon, r11, eps)
-    dwts = jax.jacfwd(weight_schedule)(theta, horizon, r11, eps)
+    dwts = schedule_jacobian(theta, horizon, r11, eps)
     u = window.u
 
     # L^x theta (N+1, 12, 25): measurement terms at v and omega, the arrival cost at k = 0.

@@ -115,6 +115,36 @@ def weight_schedule(theta: Float[Array, "25"], horizon: int, r11: float = R11,
     return MHEWeights(P, R_k, Q_k)
 
 
+def schedule_jacobian(theta: Float[Array, "25"], horizon: int, r11: float = R11,
+                      eps: float = EPS) -> MHEWeights:
+    """d(weight_schedule)/dtheta in closed form: P (12, 25), R (N+1, 6, 25), Q (N, 6, 25).
+
+    The same numbers as jax.jacfwd(weight_schedule) (a test checks), without 25 tangents;
+    a floored weight has zero derivative.
+    """
+    N = horizon
+    on = lambda v: (v > eps).astype(theta.dtype)
+    g_r, g_q = jnp.maximum(theta[I_GR], eps), jnp.maximum(theta[I_GQ], eps)
+    R = jnp.concatenate([jnp.full((1,), r11, theta.dtype), jnp.maximum(theta[I_R], eps)])
+    Q = jnp.maximum(theta[I_Q], eps)
+    e_r = jnp.arange(N, -1, -1, dtype=theta.dtype)
+    e_q = jnp.arange(N - 1, -1, -1, dtype=theta.dtype)
+    Rk = R[None, :] * g_r ** e_r[:, None]
+    Qk = Q[None, :] * g_q ** e_q[:, None]
+    eye = jnp.eye(N_THETA, dtype=theta.dtype)
+    dP = on(theta[I_P])[:, None] * eye[I_P]
+    # R_k = R gamma_r^e: d/dgamma_r = e R gamma_r^(e-1), d/dR_j = gamma_r^e (R[0] = r11 fixed).
+    dR_g = (e_r[:, None] * R[None, :] * g_r ** jnp.maximum(e_r - 1, 0)[:, None]) * on(theta[I_GR])
+    dR_R = (g_r ** e_r[:, None]) * jnp.concatenate([jnp.zeros(1), on(theta[I_R])])[None, :]
+    cols_R = jnp.concatenate([jnp.zeros((1, N_THETA)), eye[I_R]])  # (6, 25)
+    dR = dR_g[..., None] * eye[I_GR] + dR_R[..., None] * cols_R[None]
+    dQ_g = (e_q[:, None] * Q[None, :] * g_q ** jnp.maximum(e_q - 1, 0)[:, None]) * on(theta[I_GQ])
+    dQ_Q = (g_q ** e_q[:, None]) * on(theta[I_Q])[None, :]
+    dQ = dQ_g[..., None] * eye[I_GQ] + dQ_Q[..., None] * eye[I_Q][None]
+    # Per-sample floors: where R_k or Q_k is floored it no longer moves.
+    return MHEWeights(dP, dR * on(Rk)[..., None], dQ * on(Qk)[..., None])
+
+
 class WeightMap(eqx.Module):
     """Raw network output o (25,) -> theta (25,) -> per-sample weights of a window.
 
