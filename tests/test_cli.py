@@ -50,3 +50,29 @@ def test_bad_input_is_named(args, match):
     r = runner.invoke(app, ["fly", *args])
     assert r.exit_code == 2
     assert match in " ".join(r.output.split())
+
+
+@pytest.mark.parametrize("args,match", [
+    (["--method", "neuromhe"], "needs --model"),
+    (["--method", "k"], "needs --bank"),
+    (["--method", "full", "--bank", "nowhere"], "no manifest.json"),
+    (["--method", "mhe", "--bank", "b"], "takes --model"),
+])
+def test_methods_that_need_files_say_so(args, match):
+    r = runner.invoke(app, ["fly", *args])
+    assert r.exit_code == 2
+    assert match in " ".join(r.output.split())
+
+
+def test_select_and_train_refuse_bad_input(tmp_path):
+    r = runner.invoke(app, ["select", "--budget", "0", "--out", str(tmp_path), "--executor",
+                            "serial"])
+    assert r.exit_code == 2 and "1..13" in " ".join(r.output.split())
+    r = runner.invoke(app, ["select", "--executor", "slurm"])
+    assert r.exit_code == 2 and "serial, local, ray" in r.output
+    r = runner.invoke(app, ["train", "--context", "monsoon"])
+    assert r.exit_code == 2 and "no_wind" in r.output
+    r = runner.invoke(app, ["train", "--context", "no_wind", "--loss", "vibes"])
+    assert r.exit_code == 2 and "supervised" in r.output
+    r = runner.invoke(app, ["table", str(tmp_path)])
+    assert r.exit_code == 2 and "no manifest.json" in " ".join(r.output.split())

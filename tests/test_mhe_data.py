@@ -20,7 +20,7 @@ from cnmhe.dynamics import GRAVITY, crazyflie21, quat_to_rot, rot_to_quat
 from cnmhe.estimation._mhe import MHEConfig, mhe_init, mhe_step_and_sensitivity
 from cnmhe.estimation._mhe_grad import window_sensitivity
 from cnmhe.estimation._mhe_model import ModelParams, TransitionInputs, step
-from cnmhe.estimation._mhe_solver import solve_window
+from cnmhe.estimation._mhe_solver import lagrangian, solve_window
 from cnmhe.estimation._protocol import DownlinkMeas
 from cnmhe.estimation._weights import default_theta, weight_schedule
 
@@ -134,6 +134,36 @@ def sensitivity(window, theta, x, w, lam):
     return window_sensitivity(MODEL, DT, window, theta, x, w, lam, N, CFG.r11, CFG.eps)
 
 
+@quick_jit
+def kkt_reference(win, theta, x, w, lam):
+    """The KKT residual vector K(z, theta) of a window by autodiff of `lagrangian` (no solver
+    code), with dK/dz and dK/dtheta, z = (x, w, lam) flattened (312 for N = 10).
+
+    K = (dLagr/dx, dLagr/dw, x_{k+1} - f(x_k, u_k, w_k)); xbar moves with theta through X_bar
+    (linearly around this theta), as the arrival cost of a window whose prior comes from the
+    previous window does.
+    """
+    nx, nw = x.size, w.size
+
+    def kkt(z, th):
+        xs, ws = z[:nx].reshape(x.shape), z[nx:nx + nw].reshape(w.shape)
+        ls = z[nx + nw:].reshape(lam.shape)
+        wts = weight_schedule(th, N, CFG.r11, CFG.eps)
+        wn = win._replace(xbar=win.xbar + win.X_bar @ (th - theta))
+        gx, gw = jax.grad(lagrangian, argnums=(4, 5))(MODEL, DT, wn, wts, xs, ws, ls)
+        xn = jax.vmap(step, (None, 0, 0, 0, None))(MODEL, xs[:-1], win.u, ws, DT)
+        return jnp.concatenate([gx.ravel(), gw.ravel(), (xs[1:] - xn).ravel()])
+
+    z = jnp.concatenate([x.ravel(), w.ravel(), lam.ravel()])
+    return kkt(z, theta), jax.jacfwd(kkt, 0)(z, theta), jax.jacfwd(kkt, 1)(z, theta)
+
+
+def implicit(win, theta, x, w, lam):
+    """dx/dtheta (N+1, 12, 25) by implicit differentiation: -(dK/dz)^-1 dK/dtheta (dense)."""
+    _, Kz, Kt = kkt_reference(win, theta, x, w, lam)
+    return (-np.linalg.solve(np.asarray(Kz), np.asarray(Kt)))[:x.size].reshape(x.shape + (25,))
+
+
 def windows(flight: Flight, theta=THETA):
     """The estimator's windows over a flight (run_flight's per-step window pytree)."""
     return run_flight(flight.meas, theta)[1][6]
@@ -145,13 +175,13 @@ def take(tree, k):
 
 def test_noise_free_flight_satisfies_the_model():
     """Reconstructing each transition from the packets reproduces the true next state."""
-    fl = fly(20, [0.01, -0.02, 0.005], [1e-5, 0.0, -1e-5], sigma_v=0.0, sigma_omega=0.0)
-    for k in range(20):
+    fl = fly(40, [0.01, -0.02, 0.005], [1e-5, 0.0, -1e-5], sigma_v=0.0, sigma_omega=0.0)
+    step_j = jax.jit(lambda x, u: step(MODEL, x, u, jnp.zeros(6), DT))
+    for k in range(0, 40, 7):
         u = TransitionInputs(fl.meas.f[k + 1], fl.meas.M_b[k + 1],
                              _mid_rot(fl.meas.q_wb[k], fl.meas.q_wb[k + 1]), jnp.asarray(1.0))
-        x1 = step(MODEL, jnp.asarray(fl.x[k]), u, jnp.zeros(6), DT)
-        np.testing.assert_allclose(x1, fl.x[k + 1], atol=1e-13)
+        np.testing.assert_allclose(step_j(jnp.asarray(fl.x[k]), u), fl.x[k + 1], atol=1e-13)
     # The measured channels are the true v and omega when noise-free; the disturbances ride along.
     np.testing.assert_allclose(fl.meas.v_w, fl.x[:, 0:3], atol=0)
-    np.testing.assert_allclose(fl.x[:, 3:6], np.tile([0.01, -0.02, 0.005], (21, 1)), atol=1e-15)
+    np.testing.assert_allclose(fl.x[:, 3:6], np.tile([0.01, -0.02, 0.005], (41, 1)), atol=1e-15)
     assert np.max(np.abs(fl.x[:, 6:9])) > 0.1  # the excitation really moves the body rates

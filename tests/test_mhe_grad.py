@@ -2,23 +2,17 @@
 references: central finite differences of the solver, and implicit differentiation of the dense
 KKT system (jax.jacfwd of the Lagrangian's gradient, one dense solve)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from cnmhe.estimation._mhe_grad import _CHAIN_COLS, _ROT_COLS
-from cnmhe.estimation._mhe_model import step
-from cnmhe.estimation._mhe_solver import lagrangian
-from cnmhe.estimation._weights import I_GQ, I_GR, I_P, I_Q, I_R, weight_schedule
+from cnmhe.estimation._weights import I_GQ, I_GR, I_P, I_Q, I_R
 from test_mhe_data import (
-    CFG,
-    DT,
-    MODEL,
     THETA,
     N,
     fly,
-    quick_jit,
+    implicit,
     run_flight,
     sensitivity,
     solve,
@@ -48,29 +42,6 @@ def finite_differences(win, theta, sol, rel=1e-5):
         xm = solve(win, theta - e, sol.x, sol.w).x
         cols.append((xp - xm) / (2 * h))
     return jnp.stack(cols, -1)
-
-
-@quick_jit
-def implicit(win, theta, x, w, lam):
-    """dz/dtheta = -(dK/dz)^-1 dK/dtheta for the KKT residual K (dense, 312 unknowns).
-
-    xbar depends on theta through X_bar (linearly around this theta), as the arrival cost of a
-    window whose prior comes from the previous window does.
-    """
-    nx, nw = x.size, w.size
-
-    def kkt(z, th):
-        xs, ws, ls = z[:nx].reshape(x.shape), z[nx:nx + nw].reshape(w.shape), z[nx + nw:]
-        ls = ls.reshape(lam.shape)
-        wts = weight_schedule(th, N, CFG.r11, CFG.eps)
-        wn = win._replace(xbar=win.xbar + win.X_bar @ (th - theta))
-        gx, gw = jax.grad(lagrangian, argnums=(4, 5))(MODEL, DT, wn, wts, xs, ws, ls)
-        xn = jax.vmap(step, (None, 0, 0, 0, None))(MODEL, xs[:-1], win.u, ws, DT)
-        return jnp.concatenate([gx.ravel(), gw.ravel(), (xs[1:] - xn).ravel()])
-
-    z = jnp.concatenate([x.ravel(), w.ravel(), lam.ravel()])
-    dz = -jnp.linalg.solve(jax.jacfwd(kkt, 0)(z, theta), jax.jacfwd(kkt, 1)(z, theta))
-    return dz[:nx].reshape(x.shape + (theta.shape[0],))
 
 
 @pytest.fixture(scope="module")

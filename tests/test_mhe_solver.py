@@ -7,9 +7,20 @@ import pytest
 
 from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._mhe_model import ModelParams, measurement_matrix, step, step_jacobians
-from cnmhe.estimation._mhe_solver import kkt_residual
 from cnmhe.estimation._weights import weight_schedule
-from test_mhe_data import CFG, DT, MODEL, THETA, N, fly, solve, solve_params, take, windows
+from test_mhe_data import (
+    CFG,
+    DT,
+    MODEL,
+    THETA,
+    N,
+    fly,
+    kkt_reference,
+    solve,
+    solve_params,
+    take,
+    windows,
+)
 
 THETA_TEST = THETA.at[12].set(0.7).at[18].set(0.6)  # forgetting factors that matter
 
@@ -37,13 +48,6 @@ def _affine(params, u):
         return F, G, step(params, zero_x, u, zero_w, DT)
 
     return jax.vmap(one)(u)
-
-
-@jax.jit
-def _reference_kkt(win, wts, x, w, lam):
-    """kkt_residual by autodiff of the Lagrangian, and G_k by autodiff of the 12-state step."""
-    G = jax.vmap(lambda x, u, w: step_jacobians(MODEL, x, u, w, DT)[1])(x[:-1], win.u, w)
-    return kkt_residual(MODEL, DT, win, wts, x, w, lam), G
 
 
 def _batch_least_squares(params, win, theta, n_pad=0):
@@ -94,18 +98,19 @@ def test_linear_case_equals_batch_least_squares(flight_windows):
 
 
 def test_kkt_and_costate_sign(flight_windows):
-    """At the solution the KKT residual vanishes, with the documented costate sign."""
+    """At the solution the KKT conditions of Lagr = J + sum lam_k^T (x_{k+1} - f_k) hold,
+    checked by autodiff of the Lagrangian (no solver code): the costate sign is the documented
+    one (with lam flipped they fail)."""
     win = take(flight_windows, 30)
     res = solve(win, THETA_TEST, *_cold(win))
-    wts = weight_schedule(THETA_TEST, N)
-    ref, G = _reference_kkt(win, wts, res.x, res.w, res.lam)
+    K, _, _ = kkt_reference(win, THETA_TEST, res.x, res.w, res.lam)
     tol = 1e-9 * (1.0 + float(res.kkt_scale))
-    assert float(ref) <= tol and float(res.kkt) <= tol
+    assert float(jnp.max(jnp.abs(K))) <= tol and float(res.kkt) <= tol
     assert np.all(res.steps[-2:] < 1e-12)
-    # Lagr = J + sum lam_k^T (x_{k+1} - f_k): Q_k w_k = G_k^T lam_k, and at the last point
-    # lam_{N-1} = -m_N H^T R_N (H x_N - y_N).
-    np.testing.assert_allclose(wts.Q * res.w, jnp.einsum("kxw,kx->kw", G, res.lam),
-                               rtol=1e-7, atol=1e-9 * float(jnp.max(jnp.abs(res.lam))))
+    K_flip, _, _ = kkt_reference(win, THETA_TEST, res.x, res.w, -res.lam)
+    assert float(jnp.max(jnp.abs(K_flip))) > 1e3 * tol
+    # The last point's stationarity: lam_{N-1} = -m_N H^T R_N (H x_N - y_N).
+    wts = weight_schedule(THETA_TEST, N)
     H = measurement_matrix()
     last = -win.mask[-1] * H.T @ (wts.R[-1] * (H @ res.x[-1] - win.y[-1]))
     np.testing.assert_allclose(res.lam[-1], last, rtol=1e-7, atol=1e-12)

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from cnmhe.contextual._recognizer import (
-    RecognizerConfig, drag_coefficient, fit_prototypes, rec_init, rec_step, wind_estimate,
+    RecognizerConfig,
+    drag_coefficient,
+    fit_prototypes,
+    rec_init,
+    rec_step,
+    wind_estimate,
 )
 from cnmhe.contextual._switching import BankEstimator
 from cnmhe.dynamics import crazyflie21

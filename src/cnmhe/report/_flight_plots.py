@@ -55,9 +55,16 @@ def plot_ape_over_time(records: dict, contexts, path: str | Path, title: str = "
         contexts: the world's context list (to name and shade the labels).
         path: PNG to write.
     """
-    fig, ax = plt.subplots(figsize=(9, 3.2))
     first = next(iter(records.values()))
     t = np.asarray(first.t)
+    tagged = {n: r for n, r in records.items()
+              if hasattr(r, "est_tag") and np.any(np.asarray(r.est_tag) >= 0)}
+    if tagged:
+        fig, (ax, ax_c) = plt.subplots(2, 1, figsize=(9, 4.4), sharex=True,
+                                       gridspec_kw={"height_ratios": [3, 1.4]})
+        _context_strip(ax_c, t, np.asarray(first.context), tagged, contexts)
+    else:
+        fig, ax = plt.subplots(figsize=(9, 3.2))
     shade_contexts(ax, t, np.asarray(first.context), contexts)
     for name, rec in records.items():
         e = np.linalg.norm(np.asarray(rec.p_w) - np.asarray(rec.p_ref), axis=-1)
@@ -76,6 +83,23 @@ def plot_ape_over_time(records: dict, contexts, path: str | Path, title: str = "
         ax.set_title(title, fontsize=10, pad=14)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _context_strip(ax, t, true_ctx, tagged: dict, contexts):
+    """True context against the context each switching method recognised (est_tag)."""
+    shown = sorted(set(true_ctx.tolist()) | {int(c) for r in tagged.values()
+                                             for c in np.asarray(r.est_tag) if c >= 0})
+    row = {c: i for i, c in enumerate(shown)}
+    ax.step(t, [row[int(c)] for c in true_ctx], where="post", color="k", lw=2.0, label="true")
+    for name, rec in tagged.items():
+        tag = np.asarray(rec.est_tag)
+        ax.step(t, [row.get(int(c), np.nan) for c in tag], where="post", lw=1.2,
+                label=f"{name} (recognised)")
+    ax.set_yticks(range(len(shown)), [short_name(contexts[c]) for c in shown], fontsize=7)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("context", fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
 
 
 def plot_path_3d(records: dict, path: str | Path, bounds=None, fans=None, title: str = "") -> Path:

@@ -1,0 +1,86 @@
+"""The whole pipeline on a tiny configuration: two contexts, one environment, one trajectory,
+one short training episode. It trains, builds V and the banks, flies every method, writes the
+report; the same command twice gives the same numbers; the artifacts hold what they should."""
+
+import json
+
+import numpy as np
+import pytest
+
+from cnmhe.contextual._bank import load_bank
+from cnmhe.experiments._reproduce import METHODS, reproduce
+
+TINY = dict(quick=True, seeds=2, executor="serial", contexts=["no_wind", "headwind_high"],
+            envs=[3], trajectories=["square"], episodes=1, samples=1, budget=2,
+            say=lambda msg: None)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    a = tmp_path_factory.mktemp("run_a")
+    b = tmp_path_factory.mktemp("run_b")
+    return a, reproduce(a, **TINY), b, reproduce(b, **TINY)
+
+
+def test_same_command_twice_gives_the_same_numbers(runs):
+    a, ma, b, mb = runs
+    assert ma["input_hash"] == mb["input_hash"]
+    assert (a / "table1.csv").read_text() == (b / "table1.csv").read_text()
+    assert json.loads((a / "headline.json").read_text()) == \
+        json.loads((b / "headline.json").read_text())
+    va = json.loads((a / "bank" / "V.json").read_text())
+    vb = json.loads((b / "bank" / "V.json").read_text())
+    assert va == vb
+
+
+def test_bank_table_and_selection(runs):
+    a, m, _, _ = runs
+    bank = load_bank(a / "bank")
+    assert bank.contexts == ["no_wind", "headwind_high"]
+    V = np.asarray(bank.table.values)
+    assert V.shape == (2, 2) and np.all(np.isfinite(V)) and np.all(V > 0)
+    sel = bank.manifest["selection"]
+    assert set(sel) == {"gp", "random", "kmedian"}
+    assert sorted(sel["gp"]["names"]) == ["headwind_high", "no_wind"]
+    assert len(bank.manifest["recognizer"]["prototypes"]) == 13
+
+
+def test_every_method_flew_every_seed_and_the_report_shows_them(runs):
+    a, m, _, _ = runs
+    rows = []
+    for name in METHODS:
+        rows += json.loads((a / "flights" / f"{name}.json").read_text())["rows"]
+    assert len(rows) == len(METHODS) * 2
+    assert all(r["env"] == 3 and r["trajectory"] == "square" for r in rows)
+    assert all((r["rmse_ape"] or 0) < 0.3 for r in rows)
+    csv = (a / "table1.csv").read_text()
+    for label in ("Base Controller", "OneContext-NeuroMHE", "FullContext-NeuroMHE"):
+        assert label in csv
+    md = (a / "report.md").read_text()
+    assert "Table I" in md and "What the simulation supports" in md
+    html = (a / "report.html").read_text()
+    assert "data:image/png;base64," in html and 'src="figures/' not in html
+    for fig in ("V.png", "budget.png", "selection.png", "environments.png", "max_ape.png",
+                "ape_over_time_env3_square.png"):
+        assert (a / "figures" / fig).stat().st_size > 5_000, fig
+    man = json.loads((a / "manifest.json").read_text())
+    assert {"bank", "flights", "report", "total"} <= set(man["timings"])
+    assert man["plan"]["contexts"] == ["no_wind", "headwind_high"]
+
+
+def test_an_interrupted_run_resumes_without_redoing_finished_work(runs):
+    a, m, _, _ = runs
+    (a / "flights" / "kmedian-k.json").unlink()  # as if killed during the last method
+    before = {p.name: p.stat().st_mtime_ns for p in (a / "flights").glob("*.json")}
+    again = reproduce(a, **TINY)
+    after = {p.name: p.stat().st_mtime_ns for p in (a / "flights").glob("*.json")}
+    assert (a / "flights" / "kmedian-k.json").exists()
+    assert all(after[k] == v for k, v in before.items())  # finished methods untouched
+    assert again["timings"]["bank"] < m["timings"]["bank"]  # the bank was reused
+
+
+def test_bad_settings_are_refused(tmp_path):
+    with pytest.raises(ValueError, match="budget"):
+        reproduce(tmp_path, **{**TINY, "budget": 5})
+    with pytest.raises(ValueError, match="unknown settings"):
+        reproduce(tmp_path, **{**TINY, "wind": 3})
