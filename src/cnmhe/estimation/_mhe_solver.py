@@ -15,11 +15,11 @@ L_k = J_k - lam_k^T f_k + lam_{k-1}^T x_k). The gradient (`_mhe_grad.py`) relies
 
 Each Gauss-Newton iteration linearises f at the current (x, w) (multiple shooting: the defects
 c_k = f(x_k, w_k) - x_{k+1} are allowed and closed by the step), keeps the cost exact (it is
-quadratic) and solves the linear-quadratic step by `smoother_diag`. The problem splits exactly
-into three linear translational chains and one rotational block (see `_mhe_model.py`): the
-chains are solved once (one step is exact for a linear-quadratic problem), the rotational block
-by the Gauss-Newton iterations. The only nonlinearity is omega x J omega, so a warm-started
-window converges to float64 precision in 2-3 iterations.
+quadratic) and solves the linear-quadratic step by `smoother_rw` (`_mhe_kalman.py`). The
+problem splits exactly into three linear translational chains and one rotational block (see
+`_mhe_model.py`): the chains are solved once (one step is exact for a linear-quadratic
+problem), the rotational block by the Gauss-Newton iterations. The only nonlinearity is
+omega x J omega, so a warm-started window converges to float64 precision in 2-3 iterations.
 The solver runs a fixed number of iterations (static) and reports the step history and the KKT
 residual; it never raises or loops on data.
 """
@@ -117,16 +117,22 @@ def kkt_residual(params: ModelParams, dt: float, window: MHEWindow, weights: MHE
 def _kkt_fast(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
               x: Float[Array, "n1 12"], w: Float[Array, "n 6"], lam: Float[Array, "n 12"]
               ) -> Float[Array, ""]:
-    """`kkt_residual` from the block Jacobians: dLagr/dx_k = [k=0] P (x_0 - xbar)
-    + m_k H^T R_k (H x_k - y_k) + lam_{k-1} - F_k^T lam_k, dLagr/dw_k = Q_k w_k - G_k^T lam_k."""
+    """`kkt_residual` by blocks: dLagr/dx_k = [k=0] P (x_0 - xbar) + m_k H^T R_k (H x_k - y_k)
+    + lam_{k-1} - F_k^T lam_k and dLagr/dw_k = Q_k w_k - G_k^T lam_k, with the rotational
+    F^T lam, G^T lam by one reverse pass of its step (cheaper than its Jacobians)."""
     u = window.u
     xt, xr = split_state(x)
     wt, wr = split_noise(w)
     lt, lr = split_state(lam)
     F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
-    F_r, G_r = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
-    FtL = merge_state(mv(mT(F_t), lt), mv(mT(F_r), lr))
-    GtL = merge_noise(mv(mT(G_t), lt), mv(mT(G_r), lr))
+
+    def rot_vjp(z, uk, wk, lk):
+        xn, pull = jax.vjp(lambda z, wk: rot_step(params, z, uk, wk, dt), z, wk)
+        return (xn, *pull(lk))
+
+    xn_r, FtL_r, GtL_r = jax.vmap(rot_vjp)(xr[:-1], u, wr, lr)
+    FtL = merge_state(mv(mT(F_t), lt), FtL_r)
+    GtL = merge_noise(mv(mT(G_t), lt), GtL_r)
     r = window.mask[:, None] * weights.R * (measure(x) - window.y)
     zero = jnp.zeros_like(r[:, :3])
     gx = jnp.concatenate([r[:, :3], zero, r[:, 3:], zero], -1)
@@ -134,7 +140,6 @@ def _kkt_fast(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWei
     gx = gx.at[1:].add(lam).at[:-1].add(-FtL)
     gw = weights.Q * w - GtL
     xn_t = _trans_step(params, dt, u, xt[:, :-1], wt)
-    xn_r = jax.vmap(rot_step, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
     defect = merge_state(xn_t - xt[:, 1:], xn_r - xr[1:])
     return jnp.max(jnp.abs(jnp.concatenate([gx.ravel(), gw.ravel(), defect.ravel()])))
 
@@ -190,7 +195,7 @@ def gauss_newton_rot(params: ModelParams, dt: float, window: MHEWindow, weights:
 
 def solve_window(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
                  x_init: Float[Array, "n1 12"], w_init: Float[Array, "n 6"],
-                 iterations: int = 4) -> SolverResult:
+                 iterations: int = 3) -> SolverResult:
     """Solve one window by `iterations` (static, >= 1) Gauss-Newton steps from (x_init, w_init).
 
     Args:
@@ -200,7 +205,8 @@ def solve_window(params: ModelParams, dt: float, window: MHEWindow, weights: MHE
         weights: per-sample weights (from `weight_schedule`).
         x_init, w_init: (N+1, 12), (N, 6) the starting trajectory (the shifted previous solution
             for a warm start); it need not satisfy the dynamics.
-        iterations: number of Gauss-Newton steps.
+        iterations: number of Gauss-Newton steps of the rotational block (the translational
+            chains are linear: their one step is exact).
     """
     xt, wt, lam_t = gauss_newton_trans(params, dt, window, weights, x_init, w_init)
 
