@@ -78,6 +78,7 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--horizon", type=int, default=10, help="N (the window has N + 1 samples)")
     ap.add_argument("--iterations", type=int, default=3, help="Gauss-Newton iterations")
+    ap.add_argument("--tol", type=float, default=1e-9, help="relative KKT tolerance")
     ap.add_argument("--batch", type=int, default=256, help="windows per batched call")
     ap.add_argument("--repeats", type=int, default=200, help="timed calls per single row")
     ap.add_argument("--json", type=Path, default=None, help="write the summary here")
@@ -85,7 +86,7 @@ def main(argv=None) -> dict:
     if args.horizon < 1 or args.batch < 1 or args.repeats < 1:
         ap.error("--horizon, --batch and --repeats must be positive")
 
-    cfg = MHEConfig(horizon=args.horizon, iterations=args.iterations)
+    cfg = MHEConfig(horizon=args.horizon, iterations=args.iterations, tol=args.tol)
     wm = WeightMap(horizon=cfg.horizon, r11=cfg.r11)
     theta = jnp.asarray(default_theta(cfg.dt))
     net = WeightNet.scaled(jax.random.PRNGKey(0), default_theta(cfg.dt), wm)
@@ -157,7 +158,8 @@ def main(argv=None) -> dict:
         "solve_grad_ms_in_scan": by["solve+gradient"]["in_scan_ms"],
         "estimator_steps_per_s_batched": by["solve"]["batched_per_s"],
         "train_step_ms_single": by["train step"]["single_ms"],
-        "horizon": cfg.horizon, "iterations": cfg.iterations, "batch": B, "rows": rows,
+        "horizon": cfg.horizon, "iterations": cfg.iterations, "tol": cfg.tol, "batch": B,
+        "rows": rows,
     }
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)

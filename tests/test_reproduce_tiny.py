@@ -25,6 +25,7 @@ def runs(tmp_path_factory):
 def test_same_command_twice_gives_the_same_numbers(runs):
     a, ma, b, mb = runs
     assert ma["input_hash"] == mb["input_hash"]
+    assert ma["weights_hash"] == mb["weights_hash"]  # the same trained weights
     assert (a / "table1.csv").read_text() == (b / "table1.csv").read_text()
     assert json.loads((a / "headline.json").read_text()) == \
         json.loads((b / "headline.json").read_text())

@@ -57,7 +57,11 @@ class MHEConfig(eqx.Module):
             error by about 1e-4 per iteration: 3 reach the tolerance even at body rates of
             8 rad/s; a cold start needs about 5 (the first steps grow from the initial guess,
             so they are warm too).
-        tol: relative KKT tolerance of the converged flag: kkt <= tol (1 + kkt_scale).
+        tol: relative KKT tolerance of the converged flag: kkt <= tol (1 + kkt_scale). The
+            default (with 3 iterations) is what the gradient needs; an estimator that is only
+            deployed or evaluated (no gradient) can use iterations=2, tol=1e-6 for a third more
+            throughput (at body rates of 5 rad/s its omega then differs from the exact optimum
+            by 3e-8 rad/s and d_t by 1e-5 of its size; v and d_f are exact either way).
         r11: the fixed weight of the v_x measurement.
         eps: floor of every weight inside compiled code.
     """

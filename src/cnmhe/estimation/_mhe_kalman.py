@@ -35,12 +35,8 @@ factorisations and triangular solves (no inverse), and X^KF = (I + C S) Xhat + C
 chains and its rotational block.
 """
 
-import os
-
 import jax
 import jax.numpy as jnp
-
-UNROLL = bool(int(os.environ.get('UNROLL', '0')))
 
 from cnmhe._types import Array, Float
 from cnmhe.estimation._mhe_linalg import cholesky, mm, mT, mv, solve_lower, spd_solve
@@ -91,7 +87,7 @@ def smoother_rw(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
         return (Xn, 0.5 * (P + mT(P))), (X, C)
 
     (Xh_N, P_N), (Xkf, C) = jax.lax.scan(forward, (xbar, jnp.diag(prior_cov)),
-                                         (s[:-1], a[:-1], Fa, Fb, Gy, h, dinv, b, c), unroll=UNROLL)
+                                         (s[:-1], a[:-1], Fa, Fb, Gy, h, dinv, b, c))
     Xkf_N, _ = update(Xh_N, P_N, s[-1], a[-1])
 
     def backward(lam, inp):
@@ -103,7 +99,7 @@ def smoother_rw(prior_cov: Float[Array, " nx"], xbar: Float[Array, " nx"],
 
     lam_last = -jnp.concatenate([s[-1] * Xkf_N[:ny] + a[-1], jnp.zeros_like(a[-1])])
     _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, Fa, Fb, s[:-1], a[:-1]),
-                               reverse=True, unroll=UNROLL)
+                               reverse=True)
     X = jnp.concatenate([X, Xkf_N[None]], 0)
     W = (mv(mT(Gy), Lam[:, :ny]) + h[:, None] * Lam[:, ny:] - b) * dinv
     return X, W, Lam
@@ -149,7 +145,7 @@ def auxiliary_mhe(prior_cov: Float[Array, "nx nx"], Xbar: Float[Array, "nx m"],
         P_next = mm(mm(Fb, Ck), mT(Fb)) + nz  # Eq. 12
         return (mm(Fb, Xkf) - off, 0.5 * (P_next + mT(P_next))), (Xkf, Ck)  # Eq. 11
 
-    (Xh_N, P_N), (Xkf, C) = jax.lax.scan(forward, (Xbar, prior_cov), (S, T, Fbar, offset, noise), unroll=UNROLL)
+    (Xh_N, P_N), (Xkf, C) = jax.lax.scan(forward, (Xbar, prior_cov), (S, T, Fbar, offset, noise))
     Xkf_N, _ = update(Xh_N, P_N, S_N, T_N)
 
     def backward(lam, inp):
@@ -159,7 +155,7 @@ def auxiliary_mhe(prior_cov: Float[Array, "nx nx"], Xbar: Float[Array, "nx m"],
         return Ft_lam + mm(Sk, Xk) + Tk, (Xk, lam)  # Eq. 15
 
     lam_last = mm(S_N, Xkf_N) + T_N
-    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, Fbar, S, T), reverse=True, unroll=UNROLL)
+    _, (X, Lam) = jax.lax.scan(backward, lam_last, (Xkf, C, Fbar, S, T), reverse=True)
     X = jnp.concatenate([X, Xkf_N[None]], 0)
     W = mm(DG, Lam) - mm(DB, X[:-1]) - Db  # D^-1 (G^T Lam - B^T X - b)
     return X, W, Lam

@@ -144,19 +144,21 @@ def _kkt_fast(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWei
     return jnp.max(jnp.abs(jnp.concatenate([gx.ravel(), gw.ravel(), defect.ravel()])))
 
 
-def _smoother_inputs(params, dt, window, weights, x, w):
-    """Split the window's data into the translational chains and the rotational block."""
-    mR = window.mask[:, None] * weights.R
-    r = measure(x) - window.y
-    xt, xr = split_state(x)
-    wt, wr = split_noise(w)
-    Qt, Qr = split_noise(weights.Q)
-    Pt, Pr = split_state(1.0 / weights.P)
-    et, er = split_state(window.xbar - x[0])
-    # Chains: weights of v_i, (3, N+1, 1); block: of omega, (N+1, 3).
-    s_t, a_t = mR[:, :3].T[..., None], (mR * r)[:, :3].T[..., None]
-    s_r, a_r = mR[:, 3:], (mR * r)[:, 3:]
-    return (xt, wt, Qt, Pt, et, s_t, a_t), (xr, wr, Qr, Pr, er, s_r, a_r)
+def _trans_inputs(window: MHEWindow, weights: MHEWeights, x, w):
+    """The chains' data, chains first: states (3, N+1, 2), noises (3, N, 1), Q (3, N, 1), prior
+    covariance and offset (3, 2), measurement weights and linear terms of v_i (3, N+1, 1)."""
+    mR = window.mask[:, None] * weights.R[:, :3]
+    a = mR * (x[:, :3] - window.y[:, :3])
+    xt, wt = split_state(x)[0], split_noise(w)[0]
+    Qt, Pt = split_noise(weights.Q)[0], split_state(1.0 / weights.P)[0]
+    et = split_state(window.xbar - x[0])[0]
+    return xt, wt, Qt, Pt, et, mR.T[..., None], a.T[..., None]
+
+
+def _rot_inputs(window: MHEWindow, weights: MHEWeights, xr, wr):
+    """The rotational block's data: measurement weights and linear terms of omega (N+1, 3)."""
+    mR = window.mask[:, None] * weights.R[:, 3:]
+    return mR, mR * (xr[:, :3] - window.y[:, 3:])
 
 
 def _trans_step(params: ModelParams, dt: float, u: TransitionInputs, xt, wt):
@@ -171,7 +173,7 @@ def _trans_step(params: ModelParams, dt: float, u: TransitionInputs, xt, wt):
 def gauss_newton_trans(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
                        x: Float[Array, "n1 12"], w: Float[Array, "n 6"]):
     """Exact solution of the translational chains from (x, w): (xt, wt, lam_t), chains first."""
-    (xt, wt, Qt, Pt, et, s_t, a_t), _ = _smoother_inputs(params, dt, window, weights, x, w)
+    xt, wt, Qt, Pt, et, s_t, a_t = _trans_inputs(window, weights, x, w)
     F, G = jax.vmap(trans_jacobians, (None, 0, None))(params, window.u.active, dt)
     c = _trans_step(params, dt, window.u, xt[:, :-1], wt) - xt[:, 1:]
     h = window.u.active * dt
@@ -182,14 +184,16 @@ def gauss_newton_trans(params: ModelParams, dt: float, window: MHEWindow, weight
 
 
 def gauss_newton_rot(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
-                     x: Float[Array, "n1 12"], w: Float[Array, "n 6"]):
-    """One Gauss-Newton step of the rotational block from (x, w): (xr, wr, lam_r)."""
-    _, (xr, wr, Qr, Pr, er, s_r, a_r) = _smoother_inputs(params, dt, window, weights, x, w)
+                     xr: Float[Array, "n1 6"], wr: Float[Array, "n 3"]):
+    """One Gauss-Newton step of the rotational block from (omega, d_t) (N+1, 6) and w_t (N, 3):
+    (xr, wr, lam_r)."""
+    s_r, a_r = _rot_inputs(window, weights, xr, wr)
+    Qr = weights.Q[:, 3:]
     F, G = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], window.u, wr, dt)
     xn = jax.vmap(rot_step, (None, 0, 0, 0, None))(params, xr[:-1], window.u, wr, dt)
     h = window.u.active * dt
-    dx, dw, lam = smoother_rw(Pr, er, s_r, a_r, F[:, :3, :3], F[:, :3, 3:], G[:, :3], h, Qr,
-                              Qr * wr, xn - xr[1:])
+    dx, dw, lam = smoother_rw(1.0 / weights.P[6:], window.xbar[6:] - xr[0], s_r, a_r,
+                              F[:, :3, :3], F[:, :3, 3:], G[:, :3], h, Qr, Qr * wr, xn - xr[1:])
     return xr + dx, wr + dw, lam
 
 
@@ -211,19 +215,19 @@ def solve_window(params: ModelParams, dt: float, window: MHEWindow, weights: MHE
     xt, wt, lam_t = gauss_newton_trans(params, dt, window, weights, x_init, w_init)
 
     def body(carry, _):
-        x, w, _lam = carry
-        xr, wr, lam_r = gauss_newton_rot(params, dt, window, weights, x, w)
-        x_new = x.at[:, 6:].set(xr)
-        w_new = w.at[:, 3:].set(wr)
-        size = jnp.maximum(jnp.max(jnp.abs(x_new - x)), jnp.max(jnp.abs(w_new - w)))
-        return (x_new, w_new, lam_r), size
+        xr, wr, _lam = carry
+        xr_new, wr_new, lam_r = gauss_newton_rot(params, dt, window, weights, xr, wr)
+        size = jnp.maximum(jnp.max(jnp.abs(xr_new - xr)), jnp.max(jnp.abs(wr_new - wr)))
+        return (xr_new, wr_new, lam_r), size
 
-    # The chains' exact solution enters before the first iteration (its step is counted there).
-    x0 = merge_state(xt, split_state(x_init)[1])
-    w0 = merge_noise(wt, split_noise(w_init)[1])
     lam0 = jnp.zeros((w_init.shape[0], 6), x_init.dtype)
-    (x, w, lam_r), steps = jax.lax.scan(body, (x0, w0, lam0), None, length=iterations)
-    first = jnp.maximum(jnp.max(jnp.abs(x0 - x_init)), jnp.max(jnp.abs(w0 - w_init)))
+    (xr, wr, lam_r), steps = jax.lax.scan(body, (x_init[:, 6:], w_init[:, 3:], lam0), None,
+                                          length=iterations)
+    x = merge_state(xt, xr)
+    w = merge_noise(wt, wr)
+    # The chains' exact step counts in the first iteration's size.
+    first = jnp.maximum(jnp.max(jnp.abs(x[:, :6] - x_init[:, :6])),
+                        jnp.max(jnp.abs(w[:, :3] - w_init[:, :3])))
     steps = steps.at[0].max(first)
     lam = merge_state(lam_t, lam_r)
     kkt = _kkt_fast(params, dt, window, weights, x, w, lam)

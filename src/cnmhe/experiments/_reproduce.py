@@ -103,7 +103,11 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     rows = []
     fdir = out / "flights"
     fdir.mkdir(exist_ok=True)
-    key = _hash({"plan": p, "bank": bank.manifest.get("models")})
+    from cnmhe.learning._artifact import read_meta
+
+    # Flights depend on the plan and on the models' weights (not on when they were written).
+    weights = [read_meta(f)[0]["weights_sha256"] for f in bank.files]
+    key = _hash({"plan": p, "weights": weights})
     methods = p["methods"]
     for mi, name in enumerate(methods):
         cache = fdir / f"{name}.json"
@@ -150,7 +154,9 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     trace = _trace_from_manifest(bank.manifest, space, V, p["budget"])
     manifest = {
         "cnmhe": cnmhe.__version__, "jax": jax.__version__, "python": platform.python_version(),
-        "machine": platform.machine(), "plan": p, "input_hash": key,
+        "machine": platform.machine(), "plan": p,
+        "input_hash": _hash({"plan": p, "cnmhe": cnmhe.__version__, "jax": jax.__version__}),
+        "weights_hash": key,
         "bank": {"models": bank.contexts,
                  "selection": {k: v.get("names") for k, v in bank.manifest["selection"].items()}},
         "timings": {**timings, "report": time.perf_counter() - t2}}

@@ -103,7 +103,7 @@ class LearningNeuroMHE(eqx.Module):
             params, opt_state = keep(params, st.params), keep(opt_state, st.opt_state)
         else:
             params, opt_state = st.params, st.opt_state
-        gnorm = optax.global_norm(g)
+        gnorm = optax.tree.norm(g)
         new = LearnState(mhe, params, opt_state, ring,
                          st.loss_sum + jnp.where(ok, L, 0.0),
                          st.n_updates + ok.astype(jnp.int32),

@@ -105,7 +105,8 @@ def assess_claims(results: EvalResults, *, roles=None,
             f"{PAPER_LABELS['one']} the max-APE reduction exceeds the RMSE reduction (paper: "
             f"{PAPER_HEADLINE['max_vs_one']:.1f} % vs {PAPER_HEADLINE['rmse_vs_one']:.1f} %)")
     if math.isfinite(h.max_vs_one) and math.isfinite(h.rmse_vs_one):
-        claims.append(Claim(text, _verdict(h.max_vs_one > h.rmse_vs_one),
+        # Both must be gains: a smaller loss on max APE than on RMSE is no gain from switching.
+        claims.append(Claim(text, _verdict(h.max_vs_one > max(h.rmse_vs_one, 0.0)),
                             f"ours: {h.max_vs_one:.1f} % (max APE) vs {h.rmse_vs_one:.1f} % "
                             "(RMSE APE)"))
     else:
@@ -132,6 +133,9 @@ def _full_claim(results, keys, cells, tol: float) -> Claim:
     gap = excess(means[f], means[k])
     if not math.isfinite(gap):
         return Claim(text, "inconclusive", "no cell where both have a number")
-    return Claim(text, _verdict(gap <= tol),
-                 f"ours over {len(used)} cells: {results.label(f)} {means[f]:.3f} m, "
-                 f"{results.label(k)} {means[k]:.3f} m, {gap:.1f} % above")
+    evidence = (f"ours over {len(used)} cells: {results.label(f)} {means[f]:.3f} m, "
+                f"{results.label(k)} {means[k]:.3f} m, {gap:.1f} % above")
+    if gap < 0:
+        evidence += ("; the oracle is worse than the contextual method here, so it is no lower "
+                     "bound in this simulation")
+    return Claim(text, _verdict(gap <= tol), evidence)
