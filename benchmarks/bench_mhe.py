@@ -142,16 +142,18 @@ def main(argv=None) -> dict:
                    if name in scans else float("nan"))
         bargs = tuple(batch(a) for a in fargs)  # train step: B independent learners
         batched = timed(jax.jit(jax.vmap(fn)), *bargs, repeats=max(5, args.repeats // 20))
-        rows.append({"name": name, "single_ms": single, "in_scan_ms": in_scan,
-                     "batched_ms": batched, "batched_per_s": 1e3 * B / batched})
+        rows.append({"name": name, "single_ms": single, "single_per_s": 1e3 / single,
+                     "in_scan_ms": in_scan, "batched_ms": batched,
+                     "batched_per_s": 1e3 * B / batched})
 
     print(f"MHE benchmark: N = {cfg.horizon}, {cfg.iterations} Gauss-Newton iterations, "
           f"batch {B}, {jax.devices()[0].platform}, {jax.device_count()} device(s); "
           "median ms per call")
-    print(f"{'':16s} {'single':>9s} {'in scan':>9s} {'batch':>9s} {'batch /s':>10s}")
+    print(f"{'':16s} {'single':>9s} {'single /s':>10s} {'in scan':>9s} {'batch':>9s} "
+          f"{'batch /s':>10s}")
     for r in rows:
-        print(f"{r['name']:16s} {r['single_ms']:9.3f} {r['in_scan_ms']:9.3f} "
-              f"{r['batched_ms']:9.2f} {r['batched_per_s']:10.0f}")
+        print(f"{r['name']:16s} {r['single_ms']:9.3f} {r['single_per_s']:10.0f} "
+              f"{r['in_scan_ms']:9.3f} {r['batched_ms']:9.2f} {r['batched_per_s']:10.0f}")
     by = {r["name"]: r for r in rows}
     summary = {
         "solve_grad_ms_single": by["solve+gradient"]["single_ms"],

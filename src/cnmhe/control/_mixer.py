@@ -58,7 +58,13 @@ def mix(geom: RotorGeometry, params: VehicleParams, f: Scalar, M_b: Vec3) -> Flo
     s_yaw = jnp.clip(jnp.min(limits), 0.0, 1.0)
 
     # 4. clip: removes only rounding when steps 1-3 succeeded.
-    return jnp.clip(T_base + s_yaw * T_yaw, lo, hi)
+    T_sat = jnp.clip(T_base + s_yaw * T_yaw, lo, hi)
+    # Whatever fits as commanded is returned as commanded: the priorities above only decide
+    # what to give up when it does not (the yaw pattern can pull a rotor back inside bounds
+    # that roll/pitch plus collective alone would leave).
+    T_full = A_inv @ jnp.concatenate([jnp.reshape(f, (1,)), M_b])
+    fits = jnp.all((T_full >= lo) & (T_full <= hi))
+    return jnp.where(fits, T_full, T_sat)
 
 
 def thrust_to_omega(params: VehicleParams, T: Float[Array, "4"]) -> Float[Array, "4"]:

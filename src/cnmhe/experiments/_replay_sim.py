@@ -145,7 +145,9 @@ def record_to_log(record, params, context: str, *, packets: Packets | None = Non
     meta = LogMeta.from_vehicle(params, context, source="cnmhe simulator", notes={
         "rows": "packets received off board, one per 50 Hz frame", "export": mode,
         "downlink_latency_frames": L,
-        "F_res": "true aerodynamic force, mean over the frame the packet's transition spans"
+        "F_res": "true residual force (aerodynamic force plus the thrust the motors' lag adds "
+                 "beyond the command: what an IMU measures), mean over the frame the packet's "
+                 "transition spans"
         if measured_force else None, **(notes or {})})
     return FlightLog(t=t, p_w=p, v_w=v, q_wb=q, omega_b=omega, meta=meta, thrust=f, M_b=M,
                      F_res_w=F_res, context=np.full(T, context, object), valid=valid)
