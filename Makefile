@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(VENV)/bin/cnmhe reproduce --quick --out runs/demo
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check src tests benchmarks
+	$(VENV)/bin/ruff check src tests benchmarks scripts
 
 test: $(STAMP) lint
 	$(PY) -m pytest

@@ -80,7 +80,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--iterations", type=int, default=3, help="Gauss-Newton iterations")
     ap.add_argument("--tol", type=float, default=1e-9, help="relative KKT tolerance")
     ap.add_argument("--batch", type=int, default=256, help="windows per batched call")
-    ap.add_argument("--repeats", type=int, default=200, help="timed calls per single row")
+    ap.add_argument("--repeats", type=int, default=500, help="timed calls per single row")
     ap.add_argument("--json", type=Path, default=None, help="write the summary here")
     args = ap.parse_args(argv)
     if args.horizon < 1 or args.batch < 1 or args.repeats < 1:
@@ -135,15 +135,18 @@ def main(argv=None) -> dict:
                  "train step": (net, opt_state, state, seq)}
     B = args.batch
     batch = lambda t: jax.tree.map(lambda a: jnp.broadcast_to(a, (B,) + a.shape), t)
+    # All single calls first, then the scans, then the batches: a batched call leaves large
+    # buffers behind that slow the next small one down.
+    single = {name: timed(jax.jit(fn), *fargs, repeats=args.repeats)
+              for name, (fn, fargs) in fns.items()}
+    in_scan = {name: timed(jax.jit(scans[name]), *scan_args[name], repeats=10) / S
+               for name in scans}
     rows = []
     for name, (fn, fargs) in fns.items():
-        single = timed(jax.jit(fn), *fargs, repeats=args.repeats)
-        in_scan = (timed(jax.jit(scans[name]), *scan_args[name], repeats=10) / S
-                   if name in scans else float("nan"))
         bargs = tuple(batch(a) for a in fargs)  # train step: B independent learners
         batched = timed(jax.jit(jax.vmap(fn)), *bargs, repeats=max(5, args.repeats // 20))
-        rows.append({"name": name, "single_ms": single, "single_per_s": 1e3 / single,
-                     "in_scan_ms": in_scan, "batched_ms": batched,
+        rows.append({"name": name, "single_ms": single[name], "single_per_s": 1e3 / single[name],
+                     "in_scan_ms": in_scan.get(name, float("nan")), "batched_ms": batched,
                      "batched_per_s": 1e3 * B / batched})
 
     print(f"MHE benchmark: N = {cfg.horizon}, {cfg.iterations} Gauss-Newton iterations, "
