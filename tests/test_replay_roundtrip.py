@@ -62,7 +62,7 @@ def test_packets_are_the_record_shifted_by_the_link(flight):
     assert np.max(np.abs(log.q_wb[ok] - m.q_wb[ok])) < 0.02
     assert np.max(np.abs(log.omega_b[ok] - m.omega_b[ok])) < 0.5
     # The measured residual force is the frame-mean aerodynamic force the packet spans.
-    np.testing.assert_array_equal(log.F_res_w[L + 1:], rec.F_res_w[:-(L + 1)])
+    np.testing.assert_array_equal(log.F_res_w[L + 1:], rec.F_true_w[:-(L + 1)])
 
 
 def test_batched_replay_equals_one_by_one(flight):

@@ -141,13 +141,12 @@ def record_to_log(record, params, context: str, *, packets: Packets | None = Non
         mode = "packets (exactly what the off-board estimator received)"
     F_res = None
     if measured_force:
-        F_res = _shift(record.F_res_w, L + 1, np.asarray(record.F_res_w)[0])
+        F_res = _shift(record.F_true_w, L + 1, np.asarray(record.F_true_w)[0])
     meta = LogMeta.from_vehicle(params, context, source="cnmhe simulator", notes={
         "rows": "packets received off board, one per 50 Hz frame", "export": mode,
         "downlink_latency_frames": L,
-        "F_res": "true residual force (aerodynamic force plus the thrust the motors' lag adds "
-                 "beyond the command: what an IMU measures), mean over the frame the packet's "
-                 "transition spans"
+        "F_res": "true aerodynamic force, mean over the frame the packet's transition spans "
+                 "(the record's F_res_w also has the motors' lag; at take-off that dominates)"
         if measured_force else None, **(notes or {})})
     return FlightLog(t=t, p_w=p, v_w=v, q_wb=q, omega_b=omega, meta=meta, thrust=f, M_b=M,
                      F_res_w=F_res, context=np.full(T, context, object), valid=valid)
