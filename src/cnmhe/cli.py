@@ -416,6 +416,31 @@ def reproduce(
                   f"{out}/report.html")
 
 
+@app.command()
+def recognition(
+    bank: Path = typer.Argument(..., help="bank folder (with V and the fitted recogniser)"),
+    out: Path = typer.Option(Path("runs/recognition"), help="output folder"),
+    seeds: int = typer.Option(2, help="held-out flights per context"),
+):
+    """Confusion matrix of the online recogniser on held-out training flights of every context
+    (in-jet frames): OUT/recognition.json and OUT/recognition.png."""
+    import numpy as np
+
+    from cnmhe.experiments._recognition import recognition_study
+
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with console.status("flying held-out flights of every context ..."):
+            res = recognition_study(bank, out, seeds=seeds)
+    except ValueError as exc:
+        _fail(str(exc))
+    C = np.asarray(res["confusion"])
+    per = np.diag(C) / np.maximum(C.sum(1), 1)
+    for name, acc in zip(res["labels"], per, strict=True):
+        console.print(f"{name:22s} {100 * acc:5.1f} % recognised")
+    console.print(f"overall {100 * res['accuracy']:.1f} %; wrote {out}/recognition.json, .png")
+
+
 def _progress():
     from rich.progress import (
         BarColumn,
