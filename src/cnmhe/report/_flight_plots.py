@@ -57,7 +57,8 @@ def plot_ape_over_time(records: dict, contexts, path: str | Path, title: str = "
     """
     first = next(iter(records.values()))
     t = np.asarray(first.t)
-    tagged = {n: r for n, r in records.items()
+    # Methods that report a recognised context, with the colour of their APE line (C0, C1, ...).
+    tagged = {n: (r, f"C{i}") for i, (n, r) in enumerate(records.items())
               if hasattr(r, "est_tag") and np.any(np.asarray(r.est_tag) >= 0)}
     if tagged:
         fig, (ax, ax_c) = plt.subplots(2, 1, figsize=(9, 4.4), sharex=True,
@@ -86,15 +87,15 @@ def plot_ape_over_time(records: dict, contexts, path: str | Path, title: str = "
 
 
 def _context_strip(ax, t, true_ctx, tagged: dict, contexts):
-    """True context against the context each switching method recognised (est_tag)."""
-    shown = sorted(set(true_ctx.tolist()) | {int(c) for r in tagged.values()
+    """True context against the context each method chose its weights for (est_tag)."""
+    shown = sorted(set(true_ctx.tolist()) | {int(c) for r, _ in tagged.values()
                                              for c in np.asarray(r.est_tag) if c >= 0})
     row = {c: i for i, c in enumerate(shown)}
     ax.step(t, [row[int(c)] for c in true_ctx], where="post", color="k", lw=2.0, label="true")
-    for name, rec in tagged.items():
+    for name, (rec, color) in tagged.items():
         tag = np.asarray(rec.est_tag)
-        ax.step(t, [row.get(int(c), np.nan) for c in tag], where="post", lw=1.2,
-                label=f"{name} (recognised)")
+        ax.step(t, [row.get(int(c), np.nan) for c in tag], where="post", lw=1.2, color=color,
+                label=f"{name} (context its weights follow)")
     ax.set_yticks(range(len(shown)), [short_name(contexts[c]) for c in shown], fontsize=7)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("context", fontsize=8)
