@@ -126,7 +126,7 @@ def _rec_cfg() -> RecognizerConfig:
     return RecognizerConfig.nominal(CONTEXTS, crazyflie21())
 
 
-def fitted_recognizer(extras: dict) -> RecognizerConfig:  # noqa: D401
+def fitted_recognizer(extras: dict) -> RecognizerConfig:
     """Prototypes fitted on the own-context validation flights (nominal where none)."""
     nominal = _rec_cfg()
     protos = fit_prototypes(extras["winds"], extras["labels"], len(CONTEXTS),

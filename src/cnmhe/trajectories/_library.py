@@ -15,10 +15,11 @@ from cnmhe.trajectories._segments import Figure8, Hold, Move
 from cnmhe.trajectories._trajectory import TRAJECTORIES, Trajectory
 from cnmhe.trajectories._validate import as_bounds, as_point, check_range
 
+# The straight training flight along +x is defined once, with the contexts it crosses.
+from cnmhe.world._contexts import TRAINING_LINE_END, TRAINING_LINE_START
+
 DEFAULT_BOUNDS_LO = (0.0, 0.0, 0.0)  # m, the three test environments
 DEFAULT_BOUNDS_HI = (1.5, 1.5, 1.0)
-TRAINING_LINE_START = (0.0, 0.75, 0.5)  # m, the straight training flight along +x
-TRAINING_LINE_END = (1.5, 0.75, 0.5)
 MAX_SPEED = 3.0  # m/s, far beyond what a Crazyflie tracks indoors
 
 
