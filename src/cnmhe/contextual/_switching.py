@@ -52,7 +52,8 @@ class BankEstimator(eqx.Module):
         best_model: (n_contexts,) index of V's best model for each context.
         rec: the recogniser's configuration.
         quadrants, bounds_lo, bounds_hi: the environment's labels (mode "map").
-        mode: one of MODES (static).
+        mode_id: index into MODES.
+        context_names: the contexts' names in index order (static; for logs and plots).
     """
 
     cfg: MHEConfig
@@ -65,11 +66,13 @@ class BankEstimator(eqx.Module):
     bounds_lo: jnp.ndarray
     bounds_hi: jnp.ndarray
     mode_id: jnp.ndarray  # () index into MODES: data, so every mode shares one compiled loop
+    context_names: tuple[str, ...] = eqx.field(static=True, default=())
 
     @classmethod
     def from_nets(cls, nets: list, best_model, rec: RecognizerConfig, *, mode="recognise",
                   cfg: MHEConfig | None = None, weightmap: WeightMap | None = None,
-                  quadrants=(0, 0, 0, 0), bounds=((0, 0, 0), (1.5, 1.5, 1.0))) -> BankEstimator:
+                  quadrants=(0, 0, 0, 0), bounds=((0, 0, 0), (1.5, 1.5, 1.0)),
+                  context_names=()) -> BankEstimator:
         if not nets:
             raise ValueError("BankEstimator needs at least one trained network")
         best = np.asarray(best_model, np.int32)
@@ -86,7 +89,7 @@ class BankEstimator(eqx.Module):
         return cls(cfg, weightmap or WeightMap(horizon=cfg.horizon), stacked, parts[0][1],
                    jnp.asarray(best), rec, jnp.asarray(quadrants, jnp.int32),
                    jnp.asarray(bounds[0], float), jnp.asarray(bounds[1], float),
-                   jnp.asarray(MODES.index(mode), jnp.int32))
+                   jnp.asarray(MODES.index(mode), jnp.int32), tuple(context_names))
 
     def init(self, x0=None) -> BankState:
         z = jnp.asarray(self.rec.initial, jnp.int32)

@@ -5,7 +5,9 @@ State order of the MHE: x = [v_w (0:3), d_f (3:6), omega_b (6:9), d_t (9:12)].
   (reference velocity; reference body rate taken as zero: the flights here fly at constant yaw);
 - "blend": the public NeuroMHE code's target, 0.6 reference + 0.4 measurement, same states;
 - "supervised": the disturbance states (d_f, d_t) against the true disturbance, where a
-  simulator or a log gives it (NeuroMHE's supervised set-up).
+  simulator gives it (NeuroMHE's supervised set-up);
+- "force": the force states d_f alone against a reference force: what a flight log gives (a
+  measured residual force, or one from IMU acceleration, thrust and mass), with no torque truth.
 W = diag(1 / scale^2) with typical scales, so that the terms weigh alike; the window's loss is
 divided by its N + 1 points so that it does not grow with the horizon.
 """
@@ -21,8 +23,8 @@ import numpy as np
 from cnmhe.learning._loss import blend_target
 from cnmhe.learning._loss import window_loss as _eq8
 
-LossKind = Literal["paper", "blend", "supervised"]
-LOSS_KINDS = ("paper", "blend", "supervised")
+LossKind = Literal["paper", "blend", "supervised", "force"]
+LOSS_KINDS = ("paper", "blend", "supervised", "force")
 
 
 @dataclass(frozen=True)
@@ -48,19 +50,23 @@ class LossConfig:
 
     @property
     def states(self) -> str:
-        return "disturbance" if self.kind == "supervised" else "kinematic"
+        return "disturbance" if self.kind in ("supervised", "force") else "kinematic"
 
     @property
     def W(self) -> np.ndarray:
         """(6,) diagonal of W over the compared states."""
         if self.kind == "supervised":
             return np.r_[np.full(3, self.force_scale**-2), np.full(3, self.torque_scale**-2)]
+        if self.kind == "force":  # the torque rows get weight 0 (their target is a placeholder)
+            return np.r_[np.full(3, self.force_scale**-2), np.zeros(3)]
         return np.r_[np.full(3, self.v_scale**-2), np.full(3, self.omega_scale**-2)]
 
     def target_row(self, info) -> jnp.ndarray:
         """(6,) target of one frame from a FrameInfo."""
         if self.kind == "supervised":
             return jnp.concatenate([info.F_true_w, info.tau_true_b])
+        if self.kind == "force":
+            return jnp.concatenate([info.F_true_w, jnp.zeros(3)])
         return jnp.concatenate([info.ref_v, jnp.zeros(3)])
 
 

@@ -70,7 +70,7 @@ class LearningNeuroMHE(eqx.Module):
 
     def init(self, x0=None) -> LearnState:
         N = self.cfg.horizon
-        return LearnState(mhe_init(self.cfg), self.params, self.opt_state,
+        return LearnState(mhe_init(self.cfg, x0), self.params, self.opt_state,
                           jnp.full((N + 1 + self.delay, 6), jnp.nan), jnp.asarray(0.0),
                           jnp.asarray(0, jnp.int32), jnp.asarray(0.0))
 

@@ -1,0 +1,3 @@
+from cnmhe.cli import app
+
+app()

@@ -1,0 +1,197 @@
+"""Flight-log commands: replay, and the --logs branches of train and select."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from cnmhe.cli._app import _fail, _progress, app, console
+
+
+@app.command()
+def replay(
+    logs: list[Path] = typer.Argument(None, help="flight logs in the schema (.parquet, or .csv "
+                                                 "with its .meta.json sidecar)"),
+    model: Path = typer.Option(None, help="trained model file: replay its NeuroMHE too"),
+    bank: Path = typer.Option(None, help="model bank folder (`cnmhe select`, from logs or the "
+                                         "simulator): replay the contextual bank too"),
+    example: bool = typer.Option(False, "--example", help="replay the example logs shipped "
+                                                          "with the package"),
+    out: Path = typer.Option(Path("runs/replay"), help="output folder"),
+):
+    """Run the disturbance estimators causally on flight logs (the disturbance EKF and the
+    hand-tuned fixed-weight MHE, plus --model's NeuroMHE and --bank's contextual NeuroMHE,
+    which recognises the context online and switches models) and write per-log estimates
+    (Parquet), summary.json / summary.md (force RMSE per flight and context) and plots."""
+    import warnings
+
+    from cnmhe.experiments._replay_logs import read_logs, replay_logs
+    from cnmhe.experiments._replay_models import (
+        baseline_estimators,
+        common_vehicle,
+        example_log_paths,
+        model_estimator,
+    )
+    from cnmhe.io import LogValidationError
+
+    paths = list(logs or [])
+    if example:
+        paths += example_log_paths()
+    try:
+        if not paths:
+            raise ValueError("give one or more LOG files, or --example")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            flight_logs = read_logs(paths)
+        vehicle = common_vehicle(flight_logs)
+        ests = baseline_estimators(vehicle)
+        if model is not None:
+            name, est = model_estimator(model, vehicle)
+            ests[name] = est
+        if bank is not None:
+            from cnmhe.experiments._logbank import bank_estimator_from_folder
+
+            name, est = bank_estimator_from_folder(bank, vehicle)
+            ests[name] = est
+    except LogValidationError as exc:
+        _fail(str(exc))
+    except (ValueError, FileNotFoundError) as exc:
+        _fail(str(exc))
+    for w in caught:
+        console.print(f"[yellow]warning:[/] {w.message}")
+    t0 = time.perf_counter()
+    with console.status(f"replaying {len(paths)} log(s) through {', '.join(ests)} "
+                        "(the first run compiles)"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the replay's warnings are in the result, printed below
+        result = replay_logs(paths, ests, out, logs=flight_logs)
+    wall = time.perf_counter() - t0
+    t = Table(title=f"force RMSE against the log's reference \\[mN], per flight "
+                    f"({wall:.1f} s)")
+    for col in ("flight", "context", "reference"):
+        t.add_column(col, overflow="fold")
+    for n in result.estimators:
+        t.add_column(n, justify="right")
+    for f in result.flights:
+        t.add_row(f["name"], f["context"], f["force_source"],
+                  *("-" if f["rmse"][n] is None else f"{1e3 * f['rmse'][n]:.2f}"
+                    for n in result.estimators))
+    console.print(t)
+    t = Table(title="force RMSE \\[mN] per context: mean \\[95 % interval] over flights")
+    t.add_column("context", overflow="fold")
+    t.add_column("flights", justify="right")
+    for n in result.estimators:
+        t.add_column(n, justify="right")
+    for label, stats in [*result.contexts.items(), ("all flights", result.overall)]:
+        cells = [("-" if s["mean"] is None else
+                  f"{1e3 * s['mean']:.2f} [{1e3 * s['lo']:.2f}, {1e3 * s['hi']:.2f}]")
+                 for s in (stats[n] for n in result.estimators)]
+        t.add_row(label, str(stats[result.estimators[0]]["n"]), *cells)
+    console.print(t)
+    for f in result.flights:
+        for w in f["warnings"]:
+            console.print(f"[yellow]{f['name']}:[/] {w}")
+    console.print(f"wrote {out}/summary.json, summary.md, rmse.png and {len(result.flights)} "
+                  "estimate file(s)")
+
+
+def _load_set(folder: Path, holdout: int, contexts: str | None = None):
+    import warnings
+
+    from cnmhe.experiments._logset import load_log_set
+    from cnmhe.experiments._logtrain import check_log_folder
+    from cnmhe.io import LogValidationError
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            keep = None if contexts is None else [c.strip() for c in contexts.split(",")
+                                                  if c.strip()]
+            ls = load_log_set(check_log_folder(folder), holdout, contexts=keep)
+    except (LogValidationError, ValueError) as exc:
+        _fail(str(exc))
+    for w in caught:
+        console.print(f"[yellow]warning:[/] {w.message}")
+    for c in ls.shared:
+        console.print(f"[yellow]note:[/] context {c!r} has too few logs to hold one out: its "
+                      "logs serve for training and validation")
+    return ls
+
+
+def _log_config(episodes: int, net: str, lr: float, loss: str):
+    from dataclasses import replace
+
+    from cnmhe.experiments._logtrain import default_log_config, log_train_config
+    from cnmhe.learning._losses import LossConfig
+
+    try:
+        cfg = default_log_config(episodes, net, lr)
+        return log_train_config(replace(cfg, loss=LossConfig(kind=loss)))
+    except ValueError as exc:
+        _fail(str(exc))
+
+
+def _mN(v) -> str:
+    return "-" if v is None else f"{1e3 * v:.2f}"
+
+
+def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
+                          lr: float, holdout: int, loss: str) -> None:
+    """`cnmhe train --logs DIR --context NAME`."""
+    from cnmhe.experiments._logbank import train_on_logs
+
+    ls = _load_set(folder, holdout)
+    cfg = _log_config(episodes, net, lr, loss)
+    if context not in ls.contexts:
+        _fail(f"--context {context!r}: no log in {folder} has this label; the logs hold "
+              f"{ls.contexts}")
+    n_train = len(ls.train[context])
+    t0 = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task(f"training {context} on {n_train} log(s) (the first compiles)",
+                            total=cfg.max_episodes * n_train)
+        res = train_on_logs(ls, context, out, cfg,
+                            progress=lambda m, d, n: bar.update(task, completed=d,
+                                                                description=m))
+    t = Table(title=f"force RMSE on the validation logs \\[mN] ({time.perf_counter() - t0:.0f} s)")
+    t.add_column("estimator", no_wrap=True)
+    for c in ls.contexts:
+        t.add_column(c + (" *" if c == context else ""), justify="right", overflow="fold")
+    for name, row in res["force_rmse_by_context"].items():
+        t.add_row(name, *(_mN(v) for v in row))
+    console.print(t)
+    console.print(f"{context}: {res['episodes']} episodes, "
+                  f"{'converged' if res['converged'] else 'episode cap reached'}; wrote "
+                  f"{res['model']} and {out}/models/{context}.logs.json (* = trained context)")
+
+
+def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: int,
+                           holdout: int, selection, loss: str, contexts: str | None) -> None:
+    """`cnmhe select --logs DIR --budget K`."""
+    import sys
+
+    from cnmhe.cli._models import _print_table
+    from cnmhe.experiments._logbank import select_from_logs
+
+    ls = _load_set(folder, holdout, contexts)
+    cfg = _log_config(episodes, "weightnet", 1e-4, loss)
+    t0 = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task("selecting", total=None)
+        try:
+            res = select_from_logs(ls, budget, out, cfg, selection=selection,
+                                   command=" ".join(["cnmhe", *sys.argv[1:]]),
+                                   progress=lambda m, d, n: bar.update(task, description=m),
+                                   say=lambda m: console.log(m))
+        except ValueError as exc:
+            _fail(str(exc))
+    console.print(f"GP picks (K={budget}) over {len(ls.contexts)} contexts: {res['picks']} "
+                  f"({time.perf_counter() - t0:.0f} s)")
+    _print_table(res["table"])
+    base = res["baselines"]["mhe"]
+    console.print("hand-tuned MHE on the same logs: "
+                  + ", ".join(f"{c} {_mN(v)}" for c, v in zip(ls.contexts, base, strict=True))
+                  + " mN")
+    console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")

@@ -1,0 +1,171 @@
+"""Training and selection commands (simulator and logs): train, select, table."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from cnmhe.cli._app import _fail, _progress, app, console
+
+
+def _train_config(loss: str, episodes: int, samples: int, net: str, lr: float = 1e-4):
+    from cnmhe.learning._losses import LossConfig
+    from cnmhe.learning._train import TrainConfig
+
+    return TrainConfig(max_episodes=episodes, samples=samples, net=net, lr=lr,
+                       loss=LossConfig(kind=loss))
+
+
+@app.command()
+def train(
+    context: str = typer.Option(..., help="context to train on (see `cnmhe contexts`); 'all' "
+                                          "trains every context at once"),
+    out: Path = typer.Option(Path("runs/bank"), help="bank folder: models go to OUT/models"),
+    resume: bool = typer.Option(False, help="continue from OUT/checkpoints"),
+    loss: str = typer.Option("supervised", help="paper (Eq. 8 vs reference), blend (0.6 ref + "
+                                                "0.4 measurement), supervised (true force and "
+                                                "torque) or force (force only; always with "
+                                                "--logs)"),
+    episodes: int = typer.Option(20, help="most episodes (each = the context's 5 flights, or "
+                                          "with --logs one pass over its training logs)"),
+    samples: int = typer.Option(5, help="training flights per episode"),
+    net: str = typer.Option("weightnet", help="weightnet (NeuroMHE) or fixed (one theta)"),
+    logs: Path = typer.Option(None, help="train from the flight logs in this folder (the logs "
+                                         "labelled --context) instead of the simulator"),
+    holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
+    lr: float = typer.Option(1e-4, help="Adam learning rate (paper 1e-4)"),
+):
+    """Train a NeuroMHE model (Algorithm 1's inner loop) and write OUT/models/<context>.cnmhe
+    with its training curve (OUT/models/<context>.curve.png); with --logs, from flight logs
+    (force loss against the logs' reference force) plus OUT/models/<context>.logs.json."""
+    from cnmhe.learning._train import save_trained, train_contexts
+    from cnmhe.world import CONTEXT_NAMES, context_by_name
+
+    if logs is not None:
+        from cnmhe.cli._logs import train_from_log_folder
+
+        train_from_log_folder(logs, context, out, episodes=episodes, net=net, lr=lr,
+                              holdout=holdout, loss=loss)
+        return
+    try:
+        names = list(CONTEXT_NAMES) if context == "all" else [context_by_name(context).name]
+        cfg = _train_config(loss, episodes, samples, net, lr)
+    except ValueError as exc:
+        _fail(str(exc))
+    total = cfg.max_episodes * cfg.samples
+    with _progress() as bar:
+        task = bar.add_task(f"training {', '.join(names)} (first flight compiles)", total=total)
+        results = train_contexts(names, cfg, checkpoint_dir=out / "checkpoints" / context,
+                                 resume=resume,
+                                 progress=lambda m, d, n: bar.update(task, completed=d,
+                                                                     description=m))
+    from cnmhe.report._training import plot_training_curve
+
+    for name, r in results.items():
+        path = save_trained(out / "models" / f"{name}.cnmhe", r)
+        plot_training_curve(r.curve, out / "models" / f"{name}.curve.png", title=name)
+        last = r.curve[-1]["mean_loss"]
+        console.print(f"{name}: {len(r.curve)} episodes, final mean loss {last:.4g}, "
+                      f"{'converged' if r.converged else 'episode cap reached'}; wrote {path}")
+
+
+@app.command()
+def select(
+    budget: int = typer.Option(3, help="K, the number of contexts to train"),
+    out: Path = typer.Option(Path("runs/bank"), help="bank folder"),
+    executor: str = typer.Option("local", help="serial, local (processes) or ray"),
+    workers: int = typer.Option(2, help="parallel jobs"),
+    full: bool = typer.Option(False, help="train every context (for OneContext and "
+                                          "FullContext) and choose K from the full table"),
+    seeds: int = typer.Option(2, help="validation seeds per cell of V"),
+    loss: str = typer.Option("supervised", help="training loss (see `cnmhe train`)"),
+    episodes: int = typer.Option(20, help="most training episodes per context"),
+    samples: int = typer.Option(5, help="training flights per episode"),
+    beta: float = typer.Option(1.0, help="exploration weight of Eq. 7 (paper 1.0)"),
+    alpha: str = typer.Option("paper", help="gap slope: paper (1e-3) or fitted"),
+    logs: Path = typer.Option(None, help="select over the contexts of the flight logs in this "
+                                         "folder (V by replay) instead of the simulator"),
+    holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
+    contexts: str = typer.Option(None, help="with --logs: comma-separated labels to select over "
+                                            "(default every label in the logs)"),
+):
+    """Contextual NeuroMHE (Algorithm 1): GP-select K contexts, train each, fill V; write the
+    bank (models, V.json/csv/png, manifest.json with the selection trace). With --logs the
+    contexts are the logs' labels, models are trained on each context's training logs and V is
+    the force RMSE on every context's validation logs."""
+    from cnmhe.contextual import SelectionConfig
+    from cnmhe.experiments import EXECUTORS
+    from cnmhe.experiments._bankbuild import build_bank
+
+    if logs is not None:
+        from cnmhe.cli._logs import select_from_log_folder
+
+        try:
+            sel = SelectionConfig(beta=beta, alpha_mode=alpha)
+        except ValueError as exc:
+            _fail(str(exc))
+        select_from_log_folder(logs, budget, out, episodes=episodes, holdout=holdout,
+                               selection=sel, loss=loss, contexts=contexts)
+        return
+    try:
+        if executor not in EXECUTORS:
+            raise ValueError(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+        cfg = _train_config(loss, episodes, samples, "weightnet")
+        sel = SelectionConfig(beta=beta, alpha_mode=alpha)
+        if workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {workers}")
+    except ValueError as exc:
+        _fail(str(exc))
+    import sys
+
+    try:
+        with console.status("building the bank ...") as status:
+            res = build_bank(out, budget, cfg.as_dict(), full=full, seeds=seeds,
+                             executor=executor, workers=workers, selection=sel,
+                             command=" ".join(["cnmhe", *sys.argv[1:]]),
+                             progress=lambda m: status.update(m))
+    except ValueError as exc:
+        _fail(str(exc))
+    console.print(f"GP picks (K={budget}): {res['selection']['gp']['names'][:budget]}")
+    _print_table(res["table"])
+    console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")
+
+
+def _print_table(V) -> None:
+    import numpy as np
+
+    from cnmhe.report import short_name
+    from cnmhe.world import CONTEXTS
+
+    t = Table(title=f"V: {V.metric} (rows: models by training context; lower is better)")
+    t.add_column("model")
+    sim_names = [x.name for x in CONTEXTS]
+    for c in V.context_names:
+        label = short_name(CONTEXTS[sim_names.index(c)]) if c in sim_names else c
+        t.add_column(label, justify="right")
+    vals = np.asarray(V.values)
+    best = np.nanargmin(vals, axis=0)
+    for i, m in enumerate(V.model_names):
+        cells = [(f"[bold]{v:.4f}[/]" if best[j] == i else f"{v:.4f}")
+                 for j, v in enumerate(vals[i])]
+        t.add_row(m, *cells)
+    console.print(t)
+
+
+@app.command()
+def table(bank: Path = typer.Argument(..., help="bank folder")):
+    """Print the performance table V of a bank and draw it (BANK/V.png)."""
+    from cnmhe.contextual import plot_table
+    from cnmhe.contextual._bank import load_bank
+
+    try:
+        b = load_bank(bank)
+    except ValueError as exc:
+        _fail(str(exc))
+    if b.table is None:
+        _fail(f"bank {bank} has no table V")
+    _print_table(b.table)
+    plot_table(b.table, bank / "V.png")
+    console.print(f"best on average (OneContext): {b.table.best_on_average()}; drew {bank}/V.png")

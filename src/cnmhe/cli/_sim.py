@@ -1,0 +1,233 @@
+"""Simulator commands: contexts, envs, fly, evaluate, reproduce and recognition."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from cnmhe.cli._app import _fail, _progress, app, console
+
+
+@app.command()
+def contexts():
+    """List the 13 training contexts of the paper."""
+    from cnmhe.world import CONTEXTS
+
+    t = Table(title="training contexts (straight line along +x through one fan's jet)")
+    for col in ("index", "name", "direction", "level", "speed at the line [m/s]"):
+        t.add_column(col)
+    for c in CONTEXTS:
+        t.add_row(str(c.index), c.name, c.direction, c.level, f"{c.speed:.2f}")
+    console.print(t)
+
+
+@app.command()
+def envs():
+    """List the three test environments and their quadrant contexts."""
+    from cnmhe.world import CONTEXTS, ENVIRONMENTS
+
+    t = Table(title="test environments (1.5 m x 1.5 m x 1 m)")
+    for col in ("env", "fans", "quadrants (x-,y-) (x+,y-) (x+,y+) (x-,y+)"):
+        t.add_column(col)
+    for e in ENVIRONMENTS:
+        quads = ", ".join(CONTEXTS[i].name for i in e.quadrant_contexts)
+        t.add_row(str(e.index), e.fans_description, quads)
+    console.print(t)
+
+
+@app.command()
+def fly(
+    env: int = typer.Option(3, "--env", help="test environment: 1, 2 or 3"),
+    trajectory: str = typer.Option("figure8", help="hover, square, figure8 or line"),
+    method: str = typer.Option("base", help="base, mhe, neuromhe, one, k, full, random-k, "
+                                            "kmedian-k"),
+    context: str = typer.Option(None, help="fly in one training context's wind instead of the "
+                                           "environment's fans (see `cnmhe contexts`)"),
+    corner: int = typer.Option(0, help="hover start corner 0..3"),
+    seed: int = typer.Option(0, help="random seed (sensor noise, turbulence, packet loss)"),
+    model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
+    bank: Path = typer.Option(None, help="model bank folder (one, k, full, random-k, kmedian-k)"),
+    vehicle: str = typer.Option("crazyflie21", help="vehicle parameter set"),
+    layout: str = typer.Option("x", help="rotor layout: x (Crazyflie) or plus (the paper's "
+                                         "printed allocation matrix)"),
+    loss: float = typer.Option(0.0, help="radio packet-loss probability per 50 Hz packet"),
+    latency: float = typer.Option(0.02, help="radio latency each way, s"),
+    out: Path = typer.Option(None, help="output folder (default runs/fly-...)"),
+):
+    """Fly one simulated flight and write metrics.json, flight.parquet and pictures."""
+    from cnmhe.experiments import check_method
+    from cnmhe.trajectories import TRAJECTORIES
+    from cnmhe.world import context_by_name, environment
+
+    try:
+        environment(env)
+        if trajectory not in TRAJECTORIES:
+            raise ValueError(f"unknown trajectory {trajectory!r}; allowed: "
+                             f"{', '.join(TRAJECTORIES)}")
+        check_method(method)
+        if context is not None:
+            context_by_name(context)
+        if seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {seed}")
+    except ValueError as exc:
+        _fail(str(exc))
+
+    from cnmhe.experiments._fly import fly as fly_one
+    from cnmhe.experiments._fly import write_flight
+    from cnmhe.experiments._resolve import resolve_method
+    from cnmhe.sim import environment_scenario, training_scenario
+
+    try:
+        from cnmhe.world import environment as _env
+
+        m = resolve_method(method, model=model, bank=bank, env=_env(env))
+        from cnmhe.dynamics import vehicle as get_vehicle
+        from cnmhe.experiments._fly import loop_config
+
+        params = get_vehicle(vehicle, layout)
+        cfg = loop_config(m, params=params, loss_prob=loss, uplink_latency_s=latency,
+                          downlink_latency_s=latency)
+        if trajectory == "line":
+            sc = training_scenario(context or "no_wind", params=params)
+        else:
+            sc = environment_scenario(env, trajectory, corner=corner, context=context,
+                                      params=params)
+    except ValueError as exc:
+        _fail(str(exc))
+    out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
+    t0 = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task(f"{trajectory} in env {env} ({method}; the first chunk compiles)",
+                            total=int(sc.ref_p.shape[0]))
+        result = fly_one(m, sc, seed, cfg=cfg,
+                         progress=lambda done, total: bar.update(task, completed=done))
+    wall = time.perf_counter() - t0
+    meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
+            "seed": seed, "corner": corner, "vehicle": vehicle, "layout": layout,
+            "loss_prob": loss, "latency_s": latency, "wall_s": round(wall, 3)}
+    title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
+    field = sc.field
+    fans = [(field.fans.position_w[i], field.fans.direction_w[i]) for i in range(field.n_fans)
+            if float(field.fans.outlet_speed[i]) > 0]
+    metrics = write_flight(result, out, meta, fans=fans,
+                           bounds=(sc.bounds_lo, sc.bounds_hi), title=title)
+    _print_metrics(metrics, out)
+
+
+@app.command()
+def evaluate(
+    method: str = typer.Option("base", help="method to evaluate"),
+    seeds: int = typer.Option(5, help="seeds per cell (hover: per corner)"),
+    envs: str = typer.Option("1,2,3", help="comma-separated environments"),
+    model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
+    bank: Path = typer.Option(None, help="model bank folder"),
+    out: Path = typer.Option(Path("runs/evaluate"), help="output folder"),
+):
+    """Fly a method over environments x {hover (4 corners), square, figure-8} x seeds and write
+    rows.json and table.md (RMSE APE and max APE, mean and 95 % interval over seeds)."""
+    import json
+
+    from cnmhe.experiments._grid import evaluate as run_grid
+    from cnmhe.experiments._grid import format_table, grid_flights, summarize
+    from cnmhe.experiments._resolve import resolve_method
+    from cnmhe.world import environment
+
+    try:
+        env_list = [int(x) for x in envs.split(",") if x.strip()]
+        for e in env_list:
+            environment(e)
+        if seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {seeds}")
+        m = resolve_method(method, model=model, bank=bank)
+    except ValueError as exc:
+        _fail(str(exc))
+    flights = grid_flights(env_list, seeds=range(seeds))
+    with _progress() as bar:
+        task = bar.add_task(f"{method}: {len(flights)} flights", total=len(flights))
+        rows, _ = run_grid(m, flights, progress=lambda d, n: bar.update(task, completed=d))
+    out.mkdir(parents=True, exist_ok=True)
+    tables = "\n\n".join([
+        format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {method}, {seeds} seeds"),
+        format_table(summarize(rows, "max_ape"), f"max APE [m], {method}, {seeds} seeds")])
+    (out / "rows.json").write_text(json.dumps(rows, indent=1))
+    (out / "table.md").write_text(tables + "\n")
+    console.print(tables)
+    console.print(f"wrote {out}/rows.json and table.md")
+
+
+@app.command()
+def reproduce(
+    quick: bool = typer.Option(False, help="shorter training and fewer seeds (same methods, "
+                                           "same grid)"),
+    out: Path = typer.Option(Path("runs/reproduce"), help="output folder"),
+    executor: str = typer.Option("local", help="serial, local (processes) or ray"),
+    workers: int = typer.Option(2, help="parallel jobs"),
+    seeds: int = typer.Option(None, help="flight seeds per cell (default 5, quick 2)"),
+):
+    """The paper's evaluation in simulation: train, select K = 3, fly every method x
+    environment x trajectory x seed, write report.md / report.html with Table I and figures."""
+    from cnmhe.experiments import EXECUTORS
+    from cnmhe.experiments._reproduce import reproduce as run
+
+    if executor not in EXECUTORS:
+        _fail(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+    if seeds is not None and seeds < 2:
+        _fail(f"--seeds must be >= 2 (an interval needs two), got {seeds}")
+    t0 = time.perf_counter()
+    with _progress() as bar:
+        task = bar.add_task("reproduce", total=None)
+
+        def say(msg):
+            bar.update(task, description=msg)
+            console.log(msg)
+
+        def flights(desc, done, total):
+            bar.update(task, completed=done, total=total)
+
+        try:
+            run(out, quick=quick, seeds=seeds, executor=executor, workers=workers, say=say,
+                bar=flights)
+        except ValueError as exc:
+            _fail(str(exc))
+    console.print(f"done in {time.perf_counter() - t0:.0f} s: report at {out}/report.md and "
+                  f"{out}/report.html")
+
+
+@app.command()
+def recognition(
+    bank: Path = typer.Argument(..., help="bank folder (with V and the fitted recogniser)"),
+    out: Path = typer.Option(Path("runs/recognition"), help="output folder"),
+    seeds: int = typer.Option(2, help="held-out flights per context"),
+):
+    """Confusion matrix of the online recogniser on held-out training flights of every context
+    (in-jet frames): OUT/recognition.json and OUT/recognition.png."""
+    import numpy as np
+
+    from cnmhe.experiments._recognition import recognition_study
+
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with console.status("flying held-out flights of every context ..."):
+            res = recognition_study(bank, out, seeds=seeds)
+    except ValueError as exc:
+        _fail(str(exc))
+    C = np.asarray(res["confusion"])
+    per = np.diag(C) / np.maximum(C.sum(1), 1)
+    for name, acc in zip(res["labels"], per, strict=True):
+        console.print(f"{name:22s} {100 * acc:5.1f} % recognised")
+    console.print(f"overall {100 * res['accuracy']:.1f} %; wrote {out}/recognition.json, .png")
+
+
+def _print_metrics(metrics: dict, out: Path) -> None:
+    if metrics["crashed"]:
+        console.print(f"[bold red]CRASHED[/] at t = {metrics['crash_time_s']:.2f} s")
+    else:
+        line = (f"RMSE APE {metrics['rmse_ape']:.4f} m, max APE {metrics['max_ape']:.4f} m, "
+                f"{metrics['duration_s']:.1f} s flown")
+        if metrics.get("force_rmse") is not None:
+            line += f", force RMSE {1e3 * metrics['force_rmse']:.2f} mN"
+        console.print(line)
+    console.print(f"wrote {out}/metrics.json, flight.parquet, path3d.png, ape.png")
