@@ -10,8 +10,11 @@ schema (Parquet with the metadata embedded), with the measured residual force co
 - the figure-8 through test environment 3 (context label "environment_3": it crosses several
   wind contexts, one per quadrant).
 
-Usage:  python scripts/make_example_logs.py [--out DIR]
-Deterministic for a JAX version and machine (seeded keys); takes about a minute.
+Usage:  python scripts/make_example_logs.py [--out DIR] [--contexts all|A,B,...] [--seeds N]
+        [--no-env3]
+Deterministic for a JAX version and machine (seeded keys); takes about a minute. With
+`--contexts all --seeds 3 --no-env3 --out runs/simlogs` it writes a larger set (13 contexts x 3
+flights) to try `cnmhe select --logs` on.
 """
 
 from __future__ import annotations
@@ -51,13 +54,23 @@ def _export(rec, carry_est, cfg, context, path, notes):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
+    ap.add_argument("--contexts", default=",".join(CONTEXTS),
+                    help="comma-separated training contexts, or 'all' (default: the three)")
+    ap.add_argument("--seeds", type=int, default=len(SEEDS), help="flights per context")
+    ap.add_argument("--no-env3", action="store_true", help="skip the environment-3 figure-8")
     args = ap.parse_args(argv)
+    from cnmhe.world import CONTEXT_NAMES, context_by_name
+
+    contexts = (list(CONTEXT_NAMES) if args.contexts == "all"
+                else [context_by_name(c.strip()).name for c in args.contexts.split(",")])
+    if args.seeds < 1:
+        ap.error("--seeds must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
     cfg = LoopConfig.default()
     written = []
 
-    # Training lines: one batch of 6 flights (same length), one compile.
-    cases = [(c, s) for c in CONTEXTS for s in SEEDS]
+    # Training lines: one batch of flights (same length), one compile.
+    cases = [(c, s) for c in contexts for s in range(args.seeds)]
     scs = [training_scenario(c) for c, _ in cases]
     n = int(scs[0].ref_p.shape[0])
     rec, carry = simulate(cfg, PacketRecorder(ZeroEstimator(), n), stack_scenarios(scs),
@@ -70,6 +83,10 @@ def main(argv=None) -> int:
         written.append(_export(jax.tree.map(one, rec), jax.tree.map(one, carry.est), cfg, c,
                                path, notes))
 
+    if args.no_env3:
+        print(json.dumps({"written": len(written),
+                          "bytes": sum(p.stat().st_size for p in written)}))
+        return 0
     # Environment 3, figure-8.
     sc = environment_scenario(3, "figure8")
     n = int(sc.ref_p.shape[0])

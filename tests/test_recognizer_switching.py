@@ -12,6 +12,7 @@ from cnmhe.contextual._recognizer import (
     rec_init,
     rec_step,
     wind_estimate,
+    window_force,
 )
 from cnmhe.contextual._switching import BankEstimator
 from cnmhe.dynamics import crazyflie21
@@ -143,3 +144,40 @@ def test_bank_errors():
         BankEstimator.from_nets([a], np.full(13, 2, np.int32), rec)
     with pytest.raises(ValueError, match="at least one"):
         BankEstimator.from_nets([], np.zeros(13, np.int32), rec)
+
+
+def test_window_force_recovers_a_constant_disturbance_from_simulated_kinematics():
+    """Integrate the MHE's translational model exactly (v_{k+1} = v_k + dt (f_{k+1} R_k e3 / m
+    - g e3 + F / m)) with a tumbling attitude and varying thrust: the window's mean residual is
+    that F to rounding; a masked packet makes it not ok."""
+    from cnmhe.dynamics import GRAVITY, quat_to_rot
+
+    m, dt, n = 0.0337, 0.02, 10
+    F = jnp.array([0.012, -0.007, 0.004])
+    t = jnp.arange(n + 1) * dt
+    half = 0.5 * jnp.stack([0.3 * t, -0.2 * t, 0.5 * t], -1)  # small rotation vectors / 2
+    ang = jnp.linalg.norm(half, axis=-1, keepdims=True)
+    q = jnp.concatenate([jnp.cos(ang), jnp.sin(ang) * half / jnp.maximum(ang, 1e-12)], -1)
+    q = q.at[3].multiply(-1.0)  # the sign flip of one quaternion must not matter
+    f = 0.33 + 0.02 * jnp.sin(7 * t)
+    v = [jnp.array([0.1, 0.0, -0.05])]
+    for k in range(n):
+        q0, q1 = q[k], q[k + 1] * jnp.sign(jnp.dot(q[k], q[k + 1]))
+        R = quat_to_rot((q0 + q1) / jnp.linalg.norm(q0 + q1))
+        acc = f[k + 1] * R[:, 2] / m - jnp.array([0.0, 0.0, GRAVITY]) + F / m
+        v.append(v[-1] + dt * acc)
+    v = jnp.stack(v)
+    est, ok = window_force(m, dt, v, f, q, jnp.ones(n + 1))
+    assert bool(ok)
+    np.testing.assert_allclose(est, F, atol=1e-12)
+    _, ok = window_force(m, dt, v, f, q, jnp.ones(n + 1).at[4].set(0.0))
+    assert not bool(ok)
+
+
+def test_bank_recognise_from_is_checked():
+    wm = WeightMap()
+    net = ConstantNet(jnp.zeros(25), tuple([1.0] * 25))
+    rec = RecognizerConfig.nominal(CONTEXTS, crazyflie21())
+    with pytest.raises(ValueError, match="recognise_from"):
+        BankEstimator.from_nets([net], np.zeros(13, np.int32), rec, weightmap=wm,
+                                recognise_from="imu")

@@ -18,6 +18,9 @@ def replay(
     model: Path = typer.Option(None, help="trained model file: replay its NeuroMHE too"),
     bank: Path = typer.Option(None, help="model bank folder (`cnmhe select`, from logs or the "
                                          "simulator): replay the contextual bank too"),
+    recognise_from: str = typer.Option("window", help="with --bank: the force the recogniser "
+                                                      "reads: window (the MHE window's model "
+                                                      "residual) or estimate (the bank's own)"),
     example: bool = typer.Option(False, "--example", help="replay the example logs shipped "
                                                           "with the package"),
     out: Path = typer.Option(Path("runs/replay"), help="output folder"),
@@ -54,7 +57,7 @@ def replay(
         if bank is not None:
             from cnmhe.experiments._logbank import bank_estimator_from_folder
 
-            name, est = bank_estimator_from_folder(bank, vehicle)
+            name, est = bank_estimator_from_folder(bank, vehicle, recognise_from=recognise_from)
             ests[name] = est
     except LogValidationError as exc:
         _fail(str(exc))

@@ -11,6 +11,12 @@ Prototypes are the contexts' nominal winds (direction x speed at the training li
 fitted from training flights (`fit_prototypes`): the mean wind estimate inside each jet, which
 absorbs the estimator's own bias. A map-based recogniser (`quadrant_context`) reads the
 environment's quadrant labels instead, for comparison.
+
+The force the recogniser reads can be the bank's own estimate (what the current model says) or
+`window_force`: the residual of the MHE's translational model over its window, m (v_N - v_0) /
+(N dt) - mean(f R e3) + m g e3, a 0.2 s moving average that no model's weights shape. The second
+breaks a feedback the first has: a model specialised to calm air smooths its force estimate so
+much that, inside a jet, the wind it implies stays small and the bank never leaves calm air.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.dynamics import VehicleParams
+from cnmhe.dynamics import GRAVITY, VehicleParams, quat_to_rot
 
 
 def drag_coefficient(params: VehicleParams) -> np.ndarray:
@@ -97,6 +103,25 @@ def rec_step(cfg: RecognizerConfig, st: RecState, v_w, F_w, valid=True) -> RecSt
     switch = (best != st.current) & (count >= cfg.dwell) & (d[best] + cfg.margin < d[st.current])
     current = jnp.where(switch, best, st.current)
     return RecState(wind, current, best, jnp.where(best == current, 0, count))
+
+
+def window_force(mass, dt: float, v_w, f, q_wb, mask):
+    """(F (3,) N world, ok ()) the mean residual force over an MHE window of N + 1 packets.
+
+    With v_{k+1} = v_k + dt (f_{k+1} R_k e3 / m - g e3 + F / m) (the MHE's translational model,
+    R_k at the mid-attitude of packets k, k+1), the mean of F over the window telescopes to
+    m (v_N - v_0) / (N dt) - mean_k f_{k+1} R_k e3 + m g e3. ok is False unless every packet of
+    the window was used.
+    """
+    v_w, f, q_wb = jnp.asarray(v_w), jnp.asarray(f), jnp.asarray(q_wb)
+    n = v_w.shape[0] - 1
+    q0, q1 = q_wb[:-1], q_wb[1:]
+    sign = jnp.where(jnp.sum(q0 * q1, -1, keepdims=True) < 0, -1.0, 1.0)
+    qm = q0 + sign * q1
+    qm = qm / jnp.linalg.norm(qm, axis=-1, keepdims=True)
+    thrust = jnp.mean(f[1:, None] * quat_to_rot(qm)[:, :, 2], axis=0)
+    F = mass * (v_w[-1] - v_w[0]) / (n * dt) - thrust + jnp.array([0.0, 0.0, mass * GRAVITY])
+    return F, jnp.all(jnp.asarray(mask) > 0) & jnp.all(jnp.isfinite(F))
 
 
 def fit_prototypes(wind_estimates: list[np.ndarray], labels: list[int], n_contexts: int,

@@ -27,12 +27,14 @@ from cnmhe.contextual._recognizer import (
     quadrant_context,
     rec_init,
     rec_step,
+    window_force,
 )
 from cnmhe.estimation._mhe import MHEConfig, MHEState, measured_features, mhe_init, mhe_step
 from cnmhe.estimation._mhe_model import IDF, IDT
 from cnmhe.estimation._weights import WeightMap
 
 MODES = ("recognise", "map", "oracle", "single")
+SOURCES = ("estimate", "window")  # the force the recogniser reads (see _recognizer.py)
 
 
 class BankState(NamedTuple):
@@ -54,6 +56,8 @@ class BankEstimator(eqx.Module):
         quadrants, bounds_lo, bounds_hi: the environment's labels (mode "map").
         mode_id: index into MODES.
         context_names: the contexts' names in index order (static; for logs and plots).
+        recognise_from: "estimate" (the bank's own force estimate) or "window" (the MHE
+            window's model residual, `window_force`), static.
     """
 
     cfg: MHEConfig
@@ -67,12 +71,18 @@ class BankEstimator(eqx.Module):
     bounds_hi: jnp.ndarray
     mode_id: jnp.ndarray  # () index into MODES: data, so every mode shares one compiled loop
     context_names: tuple[str, ...] = eqx.field(static=True, default=())
+    recognise_from: str = eqx.field(static=True, default="estimate")
+
+    def __check_init__(self):
+        if self.recognise_from not in SOURCES:
+            raise ValueError(f"BankEstimator recognise_from = {self.recognise_from!r}; allowed: "
+                             f"{SOURCES}")
 
     @classmethod
     def from_nets(cls, nets: list, best_model, rec: RecognizerConfig, *, mode="recognise",
                   cfg: MHEConfig | None = None, weightmap: WeightMap | None = None,
                   quadrants=(0, 0, 0, 0), bounds=((0, 0, 0), (1.5, 1.5, 1.0)),
-                  context_names=()) -> BankEstimator:
+                  context_names=(), recognise_from: str = "estimate") -> BankEstimator:
         if not nets:
             raise ValueError("BankEstimator needs at least one trained network")
         best = np.asarray(best_model, np.int32)
@@ -89,7 +99,8 @@ class BankEstimator(eqx.Module):
         return cls(cfg, weightmap or WeightMap(horizon=cfg.horizon), stacked, parts[0][1],
                    jnp.asarray(best), rec, jnp.asarray(quadrants, jnp.int32),
                    jnp.asarray(bounds[0], float), jnp.asarray(bounds[1], float),
-                   jnp.asarray(MODES.index(mode), jnp.int32), tuple(context_names))
+                   jnp.asarray(MODES.index(mode), jnp.int32), tuple(context_names),
+                   recognise_from)
 
     def init(self, x0=None) -> BankState:
         z = jnp.asarray(self.rec.initial, jnp.int32)
@@ -111,7 +122,12 @@ class BankEstimator(eqx.Module):
         theta = self.weightmap(net(measured_features(st.mhe, meas)))
         mhe, sol = mhe_step(self.cfg, st.mhe, meas, theta)
         F, tau = sol.x_new[IDF], sol.x_new[IDT]
-        rec = rec_step(self.rec, st.rec, meas.v_w, F, meas.valid & sol.good)
+        if self.recognise_from == "window":
+            F_rec, ok = window_force(self.cfg.vehicle.mass, self.cfg.dt, mhe.y[:, :3], mhe.f,
+                                     mhe.q_wb, mhe.mask)
+        else:
+            F_rec, ok = F, sol.good
+        rec = rec_step(self.rec, st.rec, meas.v_w, F_rec, meas.valid & ok)
         return BankState(mhe, rec, ctx, model), F, tau
 
     def tag(self, st: BankState):

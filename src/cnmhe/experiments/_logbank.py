@@ -140,10 +140,12 @@ def select_from_logs(ls: LogSet, budget: int, out: str | Path, cfg: TrainConfig,
             "space": space, "split": ls.split_dict(), "trace": trace}
 
 
-def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None = None):
+def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None = None,
+                               recognise_from: str = "window"):
     """(name, BankEstimator) of a bank folder for replay: the GP picks (the first `budget`, or
     the manifest's budget), each context's model = the pick with the lowest V on it, the context
-    recognised online from the manifest's prototypes.
+    recognised online from the manifest's prototypes, reading `recognise_from`'s force (see
+    `cnmhe.contextual._recognizer`).
 
     Works for banks built from logs (contexts = the logs' labels) and from the simulator
     (contexts = the 13 training contexts; prototypes indexed by them).
@@ -191,5 +193,5 @@ def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None 
             best[context_by_name(c).index] = best_in_v[j]
     nets = [load_net(b.model_file(p))[0] for p in picks]
     est = BankEstimator.from_nets(nets, best, rec, mode="recognise", cfg=MHEConfig(vehicle=vehicle),
-                                  context_names=names)
+                                  context_names=names, recognise_from=recognise_from)
     return f"bank-K{len(picks)}", est
