@@ -192,9 +192,5 @@ def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: in
             _fail(str(exc))
     console.print(f"GP picks (K={budget}) over {len(ls.contexts)} contexts: {res['picks']} "
                   f"({time.perf_counter() - t0:.0f} s)")
-    _print_table(res["table"])
-    base = res["baselines"]["mhe"]
-    console.print("hand-tuned MHE on the same logs: "
-                  + ", ".join(f"{c} {_mN(v)}" for c, v in zip(ls.contexts, base, strict=True))
-                  + " mN")
+    _print_table(res["table"], {f"{n} (baseline)": r for n, r in res["baselines"].items()})
     console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")

@@ -133,24 +133,31 @@ def select(
     console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")
 
 
-def _print_table(V) -> None:
+def _print_table(V, extra: dict | None = None) -> None:
+    """V with one row per context and one column per model (the best in bold), plus `extra`
+    columns (name -> per-context values, e.g. the hand-tuned MHE); force metrics in mN."""
     import numpy as np
 
+    scale, unit = ((1e3, "mN") if V.metric.startswith("force") else
+                   (1e3, "mm") if "ape" in V.metric else (1.0, V.metric))
+    vals = scale * np.asarray(V.values)
+    best = np.nanargmin(vals, axis=0)
     from cnmhe.report import short_name
     from cnmhe.world import CONTEXTS
 
-    t = Table(title=f"V: {V.metric} (rows: models by training context; lower is better)")
-    t.add_column("model")
-    sim_names = [x.name for x in CONTEXTS]
-    for c in V.context_names:
-        label = short_name(CONTEXTS[sim_names.index(c)]) if c in sim_names else c
-        t.add_column(label, justify="right")
-    vals = np.asarray(V.values)
-    best = np.nanargmin(vals, axis=0)
-    for i, m in enumerate(V.model_names):
-        cells = [(f"[bold]{v:.4f}[/]" if best[j] == i else f"{v:.4f}")
-                 for j, v in enumerate(vals[i])]
-        t.add_row(m, *cells)
+    sim = {c.name: short_name(c) for c in CONTEXTS}
+    wide = len(V.model_names) > 4  # short simulator names keep a wide table on screen
+    t = Table(title=f"V \\[{unit}]: columns are models by training context, lower is better")
+    t.add_column("context", no_wrap=not wide)
+    for m in V.model_names:
+        t.add_column(sim.get(m, m) if wide else m, justify="right")
+    for name in extra or {}:
+        t.add_column(name, justify="right", style="dim")
+    for j, c in enumerate(V.context_names):
+        cells = [(f"[bold]{v:.3g}[/]" if best[j] == i else f"{v:.3g}")
+                 for i, v in enumerate(vals[:, j])]
+        cells += [f"{scale * float(col[j]):.3g}" for col in (extra or {}).values()]
+        t.add_row(sim.get(c, c) if wide else c, *cells)
     console.print(t)
 
 
