@@ -1,11 +1,17 @@
-"""Log-replay throughput: 60 s flight logs at 50 Hz replayed through a NeuroMHE, flights per
-second for one log at a time and for a batch (one vmapped scan), plus the compile times.
+"""Log-replay throughput: 60 s flight logs at 50 Hz replayed through a NeuroMHE, in flights per
+second, for the replay's default (deployed) MHE setting and the exact (training) one, at two
+batch sizes, plus one log at a time and the compile times.
 
-    python benchmarks/bench_replay.py [--model FILE] [--batch 32] [--json PATH]
+    python benchmarks/bench_replay.py [--model FILE] [--batch 128] [--batches 32 128]
+                                      [--json PATH]
 
 The logs are the shipped example logs' packets repeated to 60 s (3000 packets each). Without
 --model the NeuroMHE has an untrained WeightNet (cnmhe.learning's; the fixed-weight MHE if that
-network is not available), which costs the same per step as a trained one.
+network is not available), which costs the same per step as a trained one. A batch is one
+`replay_batch` call: one vmapped scan, split over the CPU devices (one per core, see
+cnmhe/_devices.py). Each figure is the best of --repeats runs after a compile run; the table
+also gives the spread (slowest / best - 1), since other work on the machine slows some runs.
+JSON keys: flights_per_s (deployed, batch --batch), the table's rows, and the machine.
 """
 
 from __future__ import annotations
@@ -19,34 +25,35 @@ import jax
 import numpy as np
 
 import cnmhe
+from cnmhe._devices import batch_devices
 from cnmhe.dynamics import crazyflie21
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
-from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
 from cnmhe.estimation._weights import WeightMap
 from cnmhe.experiments._replay import log_to_packets, replay, replay_batch
-from cnmhe.experiments._replay_models import example_log_paths, model_estimator
+from cnmhe.experiments._replay_models import example_log_paths, model_estimator, replay_config
 from cnmhe.io import read_log
 
 RATE_HZ = 50.0
+SETTINGS = {"deployed": False, "exact": True}  # name -> exact
 
 
-def build_estimator(kind: str, model=None):
-    """(label, estimator) for the benchmark."""
+def build_estimator(kind: str, model=None, exact: bool = False):
+    """(label, estimator) for the benchmark, in the MHE setting of `replay_config(exact)`."""
     if model is not None:
-        name, est = model_estimator(model, crazyflie21())
-        return name, est
+        return model_estimator(model, crazyflie21(), exact=exact)
+    cfg = replay_config(exact)
     if kind == "ekf":
         return "disturbance EKF", DisturbanceEKF()
     if kind == "mhe":
-        return "fixed-weight MHE", FixedWeightMHE()
+        return "fixed-weight MHE", FixedWeightMHE(cfg)
     try:
         from cnmhe.learning._weightnet import WeightNet
     except ImportError:
-        return "fixed-weight MHE (no WeightNet available)", FixedWeightMHE()
+        return "fixed-weight MHE (no WeightNet available)", FixedWeightMHE(cfg)
     wm = WeightMap()
     net = WeightNet.scaled(jax.random.key(0), weightmap=wm)
-    return "NeuroMHE, untrained WeightNet", NeuroMHE(MHEConfig(), wm, net)
+    return "NeuroMHE, untrained WeightNet", NeuroMHE(cfg, wm, net)
 
 
 def synthetic_logs(n: int, seconds: float):
@@ -67,57 +74,78 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
+def _best(fn, repeats: int) -> tuple[float, float, float]:
+    """(compile + first run s, best s, spread) of fn over `repeats` runs after the first."""
+    _, first = _timed(fn)
+    runs = [_timed(fn)[1] for _ in range(repeats)]
+    return first, min(runs), max(runs) / min(runs) - 1.0
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default=None, help="trained model file (default: untrained)")
     ap.add_argument("--estimator", choices=("neuromhe", "mhe", "ekf"), default="neuromhe")
-    ap.add_argument("--batch", type=int, default=32, help="logs per batched replay")
+    ap.add_argument("--batch", type=int, default=128, help="logs per batch of the headline")
+    ap.add_argument("--batches", type=int, nargs="+", default=[32, 128],
+                    help="batch sizes of the table (--batch is added)")
     ap.add_argument("--seconds", type=float, default=60.0, help="length of each log, s")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args(argv)
-    if args.batch < 1 or args.seconds <= 0 or args.repeats < 1:
-        ap.error("--batch and --repeats must be >= 1 and --seconds > 0")
+    batches = sorted({*args.batches, args.batch})
+    if min(batches) < 1 or args.seconds <= 0 or args.repeats < 1:
+        ap.error("batch sizes and --repeats must be >= 1 and --seconds > 0")
 
-    label, est = build_estimator(args.estimator, args.model)
-    items = synthetic_logs(args.batch, args.seconds)
-    T = len(items[0][0].valid)
-    chunk = T  # every log has the same length: no padding
+    items = synthetic_logs(max(batches), args.seconds)
+    T = len(items[0][0].valid)  # every log has the same length: chunk = T, no padding
+    rows, labels = [], {}
+    for setting, exact in SETTINGS.items():
+        label, est = build_estimator(args.estimator, args.model, exact)
+        labels[setting] = label
+        if setting == "deployed":
+            compile_s, s, spread = _best(lambda est=est: replay(est, *items[0]), args.repeats)
+            rows.append({"setting": setting, "batch": 1, "best_s": s, "spread": spread,
+                         "compile_s": compile_s})
+        for B in batches:
+            fn = lambda est=est, B=B: replay_batch(est, items[:B], chunk=T)
+            compile_s, s, spread = _best(fn, args.repeats)
+            rows.append({"setting": setting, "batch": B, "best_s": s, "spread": spread,
+                         "compile_s": compile_s})
+    for r in rows:
+        r["flights_per_s"] = r["batch"] / r["best_s"]
+        r["packets_per_s"] = r["flights_per_s"] * T
+    head = next(r for r in rows if r["setting"] == "deployed" and r["batch"] == args.batch)
+    single = rows[0]
 
-    _, compile_s = _timed(lambda: replay(est, *items[0]))
-    single = [_timed(lambda i=i: replay(est, *items[i % len(items)]))[1]
-              for i in range(args.repeats)]
-    single_s = float(np.median(single))
-    _, batch_compile_s = _timed(lambda: replay_batch(est, items, chunk=chunk))
-    batch = [_timed(lambda: replay_batch(est, items, chunk=chunk))[1]
-             for _ in range(args.repeats)]
-    batch_s = float(np.median(batch))
-
+    n_dev = len(batch_devices())
     res = {
-        "flights_per_s": args.batch / batch_s,
-        "flights_per_s_single": 1.0 / single_s,
-        "single_flight_s": single_s,
+        "flights_per_s": head["flights_per_s"],
+        "flights_per_s_single": single["flights_per_s"],
+        "single_flight_s": single["best_s"],
         "batch_size": args.batch,
-        "batch_s": batch_s,
+        "batch_s": head["best_s"],
         "log_seconds": args.seconds,
         "packets_per_log": T,
-        "estimator": label,
-        "compile_s": compile_s,
-        "batch_compile_s": batch_compile_s,
+        "estimator": labels["deployed"],
+        "compile_s": single["compile_s"],
+        "batch_compile_s": head["compile_s"],
+        "cpu_devices": n_dev,
+        "rows": rows,
         "machine": f"{platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform}",
         "device": str(jax.devices()[0].device_kind),
         "jax": jax.__version__,
         "cnmhe": cnmhe.__version__,
     }
-    print(f"replay of {args.seconds:g} s logs at 50 Hz through: {label}")
-    print(f"{'figure':40s} {'value':>12s}")
-    print(f"{'single log, after compile [s]':40s} {single_s:12.3f}")
-    print(f"{'flights/s, one at a time':40s} {res['flights_per_s_single']:12.2f}")
-    print(f"{'flights/s, batch of ' + str(args.batch):40s} {res['flights_per_s']:12.2f}")
-    print(f"{'packets/s, batch':40s} {args.batch * T / batch_s:12,.0f}")
-    print(f"{'compile, single (incl. first run) [s]':40s} {compile_s:12.2f}")
-    print(f"{'compile, batch (incl. first run) [s]':40s} {batch_compile_s:12.2f}")
-    print(f"{'device':40s} {res['device']:>12s}")
+    print(f"replay of {args.seconds:g} s logs ({T} packets at 50 Hz) through: "
+          f"{labels['deployed']}; batches split over {n_dev} {jax.default_backend()} device(s)")
+    print(f"{'setting':10s} {'batch':>5s} {'flights/s':>10s} {'packets/s':>10s} "
+          f"{'best s':>8s} {'spread':>7s} {'compile s':>10s}")
+    for r in rows:
+        print(f"{r['setting']:10s} {r['batch']:5d} {r['flights_per_s']:10.2f} "
+              f"{r['packets_per_s']:10,.0f} {r['best_s']:8.3f} {100 * r['spread']:6.1f}% "
+              f"{r['compile_s']:10.2f}")
+    print("deployed: MHEConfig.deployed() (2 Gauss-Newton iterations, tol 1e-6), the default of "
+          "`cnmhe replay`; exact: the training setting (3, 1e-9)")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)

@@ -44,7 +44,7 @@ def test_replay_example_prints_the_rmse_table_and_writes_files(tmp_path, monkeyp
 
 @pytest.mark.parametrize("args,match", [
     ([], "give one or more LOG files, or --example"),
-    (["--example", "--bank", "bank/"], "--bank is not available yet"),
+    (["--example", "--bank", "bank/"], "is not a model bank"),
     (["nowhere.parquet"], "no flight log at"),
 ])
 def test_replay_errors_are_clear(args, match, tmp_path):

@@ -147,8 +147,8 @@ def test_crazyflie_csv_and_the_schema_give_the_same_estimates(line_log, tmp_path
     np.testing.assert_allclose(p_cf.meas.M_b, p_schema.meas.M_b, rtol=0, atol=1e-15)
     np.testing.assert_allclose(p_cf.meas.omega_b, p_schema.meas.omega_b, rtol=1e-12, atol=0)
     ekf = DisturbanceEKF()
-    F_s, tau_s = replay(ekf, p_schema.meas, p_schema.info)
-    F_c, tau_c = replay(ekf, p_cf.meas, p_cf.info)
+    F_s, tau_s, _ = replay(ekf, p_schema.meas, p_schema.info)
+    F_c, tau_c, _ = replay(ekf, p_cf.meas, p_cf.info)
     assert np.abs(F_s).max() > 5e-3
     np.testing.assert_allclose(F_c, F_s, rtol=0, atol=1e-10)
     np.testing.assert_allclose(tau_c, tau_s, rtol=0, atol=1e-13)
@@ -172,8 +172,8 @@ def test_a_100_hz_log_is_resampled_to_50_hz_and_replays_like_the_50_hz_log(line_
     np.testing.assert_allclose(np.abs(np.sum(prep.meas.q_wb * slow_meas.q_wb, -1)), 1.0,
                                atol=1e-12)
     ekf = DisturbanceEKF()
-    F_fast, _ = replay(ekf, prep.meas, prep.info)
-    F_slow, _ = replay(ekf, slow_meas, slow_info)
+    F_fast, *_ = replay(ekf, prep.meas, prep.info)
+    F_slow, *_ = replay(ekf, slow_meas, slow_info)
     np.testing.assert_allclose(F_fast, F_slow, rtol=0, atol=1e-9)
 
 
@@ -214,11 +214,11 @@ def test_replay_logs_writes_estimates_summary_and_plots(examples, tmp_path):
     assert "left_crosswind_high" in (out / "summary.md").read_text()
     for png in (f"force_{names[0]}.png", "rmse.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    F, tau = res.estimates[names[1]]["ekf"]
+    F, tau = res.estimates[names[1]]["ekf"][:2]
     t1 = pq.read_table(out / f"{names[1]}.estimates.parquet")
     np.testing.assert_array_equal(t1.column("F_ekf_y").to_numpy(), F[:, 1])
     np.testing.assert_array_equal(t1.column("tau_ekf_z").to_numpy(), tau[:, 2])
     np.testing.assert_array_equal(t1.column("F_ref_x").to_numpy()[1:],
                                   read_log(paths[1]).F_res_w[1:, 0])
-    F3, _ = replay(ests["ekf"], *log_to_packets(read_log(paths[2])))
+    F3, *_ = replay(ests["ekf"], *log_to_packets(read_log(paths[2])))
     np.testing.assert_allclose(res.estimates[names[2]]["ekf"][0], F3, rtol=0, atol=1e-15)

@@ -39,7 +39,8 @@ def test_replayed_log_gives_the_live_estimates(flight, tmp_path):
                         latency_frames=cfg.downlink.latency_frames)
     path = write_log(log, tmp_path / "flight.parquet")
     meas, info = log_to_packets(read_log(path))
-    F, tau = replay(est, meas, info)
+    F, tau, tag = replay(est, meas, info)
+    np.testing.assert_array_equal(tag, -1)  # a fixed-weight MHE has no context tag
     assert np.abs(rec.F_est_w).max() > 5e-3  # the estimates are not trivially zero
     np.testing.assert_allclose(F, rec.F_est_w, rtol=0, atol=1e-12)
     np.testing.assert_allclose(tau, rec.tau_est_b, rtol=0, atol=1e-15)
@@ -77,7 +78,7 @@ def test_batched_replay_equals_one_by_one(flight):
     meas, info, lengths = stack_packets(items, chunk=64)
     assert meas.v_w.shape == (2, 192, 3) and list(lengths) == [N_FRAMES, 97]
     assert not meas.valid[1, 97:].any() and np.isnan(info.F_true_w[1, 97:]).all()
-    F, tau = replay(ekf, *items[0])
+    F, tau, _ = replay(ekf, *items[0])
     np.testing.assert_allclose(batched[0][0], F, rtol=0, atol=1e-15)
     np.testing.assert_allclose(batched[0][1], tau, rtol=0, atol=1e-18)
     # The short log's estimates are the long one's first rows: replay is causal, and the

@@ -9,6 +9,12 @@ import os
 
 import jax
 
+from cnmhe._devices import configure_cpu_devices
+
+# One JAX device per CPU core, so that batched replays use every core (see _devices.py). Must run
+# before anything starts the backend.
+configure_cpu_devices()
+
 # The MHE gradient checks need 64-bit; the whole package works in float64 for reproducibility.
 jax.config.update("jax_enable_x64", True)
 

@@ -45,6 +45,11 @@ STATUS_NOT_CONVERGED = 1  # KKT residual above tolerance: estimate held at the l
 STATUS_NONFINITE = 2  # the solution had NaN/inf: estimate held at the last good one
 STATUS_BAD_INPUT = 4  # a packet marked valid had a non-finite field: treated as lost
 
+# `MHEConfig.deployed()`: enough for the estimate (d_f exact, omega within 3e-8 rad/s of the
+# optimum), not for the gradient.
+DEPLOYED_ITERATIONS = 2
+DEPLOYED_TOL = 1e-6
+
 
 class MHEConfig(eqx.Module):
     """Structure and solver settings of the MHE (all static except the vehicle's arrays).
@@ -59,9 +64,10 @@ class MHEConfig(eqx.Module):
             so they are warm too).
         tol: relative KKT tolerance of the converged flag: kkt <= tol (1 + kkt_scale). The
             default (with 3 iterations) is what the gradient needs; an estimator that is only
-            deployed or evaluated (no gradient) can use iterations=2, tol=1e-6 for a third more
-            throughput (at body rates of 5 rad/s its omega then differs from the exact optimum
-            by 3e-8 rad/s and d_t by 1e-5 of its size; v and d_f are exact either way).
+            deployed or evaluated (no gradient) can use `MHEConfig.deployed()`: iterations=2,
+            tol=1e-6, a third more throughput (at body rates of 5 rad/s its omega then differs
+            from the exact optimum by 3e-8 rad/s and d_t by 1e-5 of its size; v and d_f are
+            exact either way).
         r11: the fixed weight of the v_x measurement.
         eps: floor of every weight inside compiled code.
     """
@@ -73,6 +79,14 @@ class MHEConfig(eqx.Module):
     tol: float = eqx.field(static=True, default=1e-9)
     r11: float = eqx.field(static=True, default=R11)
     eps: float = eqx.field(static=True, default=EPS)
+
+    @classmethod
+    def deployed(cls, **fields) -> "MHEConfig":
+        """The setting of an estimator that is run but never differentiated (log replay,
+        flight): DEPLOYED_ITERATIONS Gauss-Newton iterations, tolerance DEPLOYED_TOL; the other
+        fields as given (defaults otherwise). Not for training: the gradient needs the exact
+        optimum (the default setting)."""
+        return cls(**{"iterations": DEPLOYED_ITERATIONS, "tol": DEPLOYED_TOL, **fields})
 
     def __check_init__(self):
         if not isinstance(self.horizon, int | np.integer) or self.horizon < 1:

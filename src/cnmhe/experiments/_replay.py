@@ -6,8 +6,8 @@ into the packets the estimator would have received: `DownlinkMeas` (v_w, omega_b
 collective thrust, the body moment, valid) and `FrameInfo` (time, measured position, the log's
 reference force as the "true" disturbance, everything else unknown). `replay` runs one estimator
 over one log as a single jitted `lax.scan` (init from the first packet, then one `update` per
-packet); `replay_batch` vmaps it over logs padded to a common length. Compilation happens once
-per estimator structure and padded length.
+packet); `replay_batch` vmaps it over logs padded to a common length, split over the CPU cores.
+Compilation happens once per estimator structure and padded length.
 
 The body moment comes from the log's M columns; else from the motor thrusts through the
 vehicle's allocation matrix; else it is taken as zero (recorded as a warning: the torque
@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cnmhe._devices import batch_devices, shard_batch
 from cnmhe.dynamics import GRAVITY, VEHICLES, RotorGeometry, VehicleParams, crazyflie21
 from cnmhe.estimation._protocol import DownlinkMeas, FrameInfo
 from cnmhe.io import FlightLog, LogMeta, ResampleReport, resample_log
@@ -146,12 +147,20 @@ def _first_packet(meas: DownlinkMeas) -> DownlinkMeas:
 
 
 def _run(estimator, meas: DownlinkMeas, info: FrameInfo):
+    """(F, tau, tag) of every packet; tag is `estimator.tag(state)` after the packet where the
+    estimator has that method (a contextual bank: the context its weights were chosen for),
+    else -1."""
+    tag = getattr(estimator, "tag", None)
+
     def body(state, packet):
         state, F, tau = estimator.update(state, *packet)
-        return state, (F, tau)
+        out = (F, tau) if tag is None else (F, tau, jnp.asarray(tag(state), jnp.int32))
+        return state, out
 
-    _, (F, tau) = jax.lax.scan(body, estimator.init(_first_packet(meas)), (meas, info))
-    return F, tau
+    _, out = jax.lax.scan(body, estimator.init(_first_packet(meas)), (meas, info))
+    if tag is None:  # nothing to carry through the loop
+        out = (*out, jnp.full(meas.valid.shape, -1, jnp.int32))
+    return out
 
 
 _replay_one = eqx.filter_jit(_run)
@@ -162,18 +171,20 @@ def _as_jax(tree):
     return jax.tree.map(jnp.asarray, tree)
 
 
-def replay(estimator, packets: DownlinkMeas, infos: FrameInfo) -> tuple[np.ndarray, np.ndarray]:
+def replay(estimator, packets: DownlinkMeas, infos: FrameInfo
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run `estimator` causally over one log's packets.
 
     Args:
         estimator: any estimator of the protocol (init(x0), update(state, meas, info)).
         packets, infos: from `log_to_packets` (leading axis T).
     Returns:
-        (F_est (T, 3) N world, tau_est (T, 3) N m body), NumPy; row k is the estimate after
-        packet k, as the live estimator would have returned it.
+        (F_est (T, 3) N world, tau_est (T, 3) N m body, tag (T,) int), NumPy; row k is the
+        estimate after packet k, as the live estimator would have returned it; tag is the
+        estimator's `tag(state)` after packet k (a contextual bank's context), -1 without one.
     """
-    F, tau = _replay_one(estimator, _as_jax(packets), _as_jax(infos))
-    return np.asarray(F), np.asarray(tau)
+    F, tau, tag = _replay_one(estimator, _as_jax(packets), _as_jax(infos))
+    return np.asarray(F), np.asarray(tau), np.asarray(tag)
 
 
 def pad_packets(meas: DownlinkMeas, info: FrameInfo, length: int
@@ -224,29 +235,42 @@ def stack_packets(items, chunk: int = CHUNK_FRAMES):
     return meas, info, lengths
 
 
+def group_size(n_logs: int, batch_size: int | None = None, n_devices: int = 1) -> int:
+    """Logs per vmapped call: the groups as even as `batch_size` allows, each a multiple of
+    `n_devices` (so that `shard_batch` can split it; the gaps are filled with repeats)."""
+    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
+        raise ValueError(f"batch_size = {batch_size!r}: must be an integer >= 1 or None")
+    groups = 1 if batch_size is None else -(-n_logs // batch_size)
+    per_group = -(-n_logs // groups)
+    return -(-per_group // n_devices) * n_devices
+
+
 def replay_batch(estimator, items, chunk: int = CHUNK_FRAMES, batch_size: int | None = None
-                 ) -> list[tuple[np.ndarray, np.ndarray]]:
+                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """`replay` over several logs at once (vmapped scans; logs padded by `stack_packets`).
+
+    Each call's logs are split over the CPU devices (`cnmhe._devices.shard_batch`: one core
+    each); the estimates are the same as on one device.
 
     Args:
         estimator: as for `replay`.
         items: sequence of (DownlinkMeas, FrameInfo) per log.
         chunk: lengths are padded up to a multiple of it.
-        batch_size: logs per vmapped call (None: all at once). Every call has the same shape
-            (the last group is filled with repeats of its first log), so one compile serves all.
+        batch_size: at most this many logs per vmapped call, rounded up to a multiple of the
+            device count (None: all at once). Every call has the same shape (a group is filled
+            with repeats of its first log), so one compile serves all.
     Returns:
-        [(F_est (T_b, 3), tau_est (T_b, 3))] per log, padding cut off.
+        [(F_est (T_b, 3), tau_est (T_b, 3), tag (T_b,))] per log, padding cut off.
     """
     items = list(items)
-    if batch_size is not None and (not isinstance(batch_size, int) or batch_size < 1):
-        raise ValueError(f"batch_size = {batch_size!r}: must be an integer >= 1 or None")
-    B = len(items) if batch_size is None else min(batch_size, len(items))
+    if not items:
+        raise ValueError("replay_batch: no logs given")
+    B = group_size(len(items), batch_size, len(batch_devices()))
     L = padded_length([len(m.valid) for m, _ in items], chunk)
     out = []
     for a in range(0, len(items), B):
         group = items[a:a + B]
         meas, info, lengths = stack_packets(group + group[:1] * (B - len(group)), L)
-        F, tau = _replay_many(estimator, _as_jax(meas), _as_jax(info))
-        F, tau = np.asarray(F), np.asarray(tau)
-        out += [(F[b, :n], tau[b, :n]) for b, n in enumerate(lengths[:len(group)])]
+        F, tau, tag = (np.asarray(r) for r in _replay_many(estimator, *shard_batch((meas, info))))
+        out += [(F[b, :n], tau[b, :n], tag[b, :n]) for b, n in enumerate(lengths[:len(group)])]
     return out

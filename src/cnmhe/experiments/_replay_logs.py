@@ -6,7 +6,9 @@ of all logs in one `LogValidationError`; nothing is run or written before that),
 only when everything has been computed are the files written, each atomically:
 
 - `<log>.estimates.parquet` per log: t, valid, F_<name>_x/y/z (N, world), tau_<name>_x/y/z
-  (N m, body) per estimator, F_ref_x/y/z (the log's reference force, N, world; NaN unknown);
+  (N m, body) per estimator, context_<name> (the context a contextual bank chose its weights
+  for, by name; only for estimators with a tag), F_ref_x/y/z (the log's reference force, N,
+  world; NaN unknown);
 - `summary.json`: per flight the RMSE of each estimator's force against the reference, the
   resampling report and the warnings; per context label and over all flights the mean RMSE and
   its 95 % interval (Student t over flights);
@@ -122,18 +124,28 @@ def _unique_names(paths: Sequence[Path]) -> list[str]:
     return out
 
 
-def _estimates_table(prep: PreparedLog, est: dict, names: list[str], source: str) -> pa.Table:
+def _estimates_table(prep: PreparedLog, est: dict, names: list[str], source: str,
+                     tag_names: Mapping[str, Sequence[str]]) -> pa.Table:
     cols = {"t": np.asarray(prep.info.t), "valid": np.asarray(prep.meas.valid)}
     for n in names:
-        F, tau = est[n]
+        F, tau, tag = est[n]
         cols.update({f"F_{n}_{a}": F[:, i] for i, a in enumerate(_AXES)})
         cols.update({f"tau_{n}_{a}": tau[:, i] for i, a in enumerate(_AXES)})
+        if n in tag_names:
+            labels = np.asarray(list(tag_names[n]) + [""], dtype=object)
+            cols[f"context_{n}"] = labels[np.where(tag >= 0, tag, len(labels) - 1)]
     F_ref = np.asarray(prep.info.F_true_w)
     cols.update({f"F_ref_{a}": F_ref[:, i] for i, a in enumerate(_AXES)})
     meta = {"cnmhe.replay": json.dumps({"log": source, "estimators": names,
                                         "reference_force": prep.force_source,
                                         "moment": prep.moment_source})}
     return pa.table(cols).replace_schema_metadata(meta)
+
+
+def _chosen_share(tag: np.ndarray, valid: np.ndarray, labels: Sequence[str]) -> dict:
+    """Fraction of the valid packets for which each context's weights were chosen."""
+    tag = np.asarray(tag)[np.asarray(valid, bool)]
+    return {labels[k]: float(np.mean(tag == k)) for k in np.unique(tag) if 0 <= k < len(labels)}
 
 
 def summary_markdown(result: ReplayResult) -> str:
@@ -186,6 +198,8 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
     preps = [prepare_log(log, rate_hz) for log in logs]
     items = [(p.meas, p.info) for p in preps]
     per_est = {n: replay_batch(estimators[n], items, batch_size=batch_size) for n in names}
+    tag_names = {n: list(estimators[n].context_names) for n in names
+                 if getattr(estimators[n], "context_names", None)}
     log_names = _unique_names(paths)
 
     flights, estimates = [], {}
@@ -194,12 +208,13 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
         estimates[lname] = est
         F_ref, valid = np.asarray(prep.info.F_true_w), np.asarray(prep.meas.valid)
         t = np.asarray(prep.info.t)
+        chosen = {n: _chosen_share(est[n][2], valid, tag_names[n]) for n in tag_names}
         flights.append({
             "name": lname, "path": str(path), "context": prep.log.meta.context,
             "n_frames": len(prep), "duration_s": float(t[-1] - t[0]),
             "valid_fraction": float(valid.mean()), "force_source": prep.force_source,
             "moment_source": prep.moment_source, "resample": prep.resample.as_dict(),
-            "warnings": list(prep.warnings),
+            "warnings": list(prep.warnings), "chosen_contexts": chosen,
             "rmse": {n: force_rmse(est[n][0], F_ref, valid) for n in names}})
     ctx_labels = sorted({f["context"] for f in flights})
     contexts = {c: {n: _interval([f["rmse"][n] for f in flights if f["context"] == c])
@@ -212,7 +227,8 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
     for path, prep, lname in zip(paths, preps, log_names, strict=True):
         target = out / f"{lname}.estimates.parquet"
         with atomic_path(target) as tmp:
-            pq.write_table(_estimates_table(prep, estimates[lname], names, str(path)), tmp)
+            pq.write_table(_estimates_table(prep, estimates[lname], names, str(path),
+                                            tag_names), tmp)
         result.files.append(target)
     if plots:
         from cnmhe.experiments._replay_plots import plot_force_estimates, plot_rmse_bars

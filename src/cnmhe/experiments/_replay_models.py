@@ -40,15 +40,28 @@ def common_vehicle(logs) -> VehicleParams:
     return params
 
 
-def baseline_estimators(vehicle: VehicleParams) -> dict:
-    """The classical baselines: the disturbance EKF and the hand-tuned fixed-weight MHE."""
+def replay_config(exact: bool = False, **fields) -> MHEConfig:
+    """The MHE setting of a replay: `MHEConfig.deployed` (a replay needs no gradient), or with
+    exact=True the default (training) setting.
+
+    The force d_f is the same in both wherever both accept the solve (its linear chains are
+    solved exactly either way), d_t within ~1e-10 N m; the default's tighter tolerance rejects
+    a few more solves (it then holds the last estimate: 2 of the example logs' 4825 frames).
+    """
+    return MHEConfig(**fields) if exact else MHEConfig.deployed(**fields)
+
+
+def baseline_estimators(vehicle: VehicleParams, exact: bool = False) -> dict:
+    """The classical baselines: the disturbance EKF and the hand-tuned fixed-weight MHE (in the
+    setting of `replay_config(exact)`)."""
     return {"ekf": DisturbanceEKF(vehicle=vehicle),
-            "mhe": FixedWeightMHE(MHEConfig(vehicle=vehicle))}
+            "mhe": FixedWeightMHE(replay_config(exact, vehicle=vehicle))}
 
 
-def model_estimator(path: str | Path, vehicle: VehicleParams):
+def model_estimator(path: str | Path, vehicle: VehicleParams, exact: bool = False):
     """(name, estimator) of a trained model file (cnmhe.learning's format): a NeuroMHE with the
-    file's network, weight map and horizon, on `vehicle`.
+    file's network, weight map and horizon, on `vehicle`, in the setting of
+    `replay_config(exact)`.
 
     Raises ValueError when the file is not a readable model (the loader says why).
     """
@@ -65,6 +78,6 @@ def model_estimator(path: str | Path, vehicle: VehicleParams):
     net, meta = load_model(path, skeleton)
     mhe = meta.get("mhe", {})
     horizon = int(mhe.get("horizon", 10))
-    cfg = MHEConfig(horizon=horizon, dt=float(mhe.get("dt", 0.02)), vehicle=vehicle)
+    cfg = replay_config(exact, horizon=horizon, dt=float(mhe.get("dt", 0.02)), vehicle=vehicle)
     name = f"{meta.get('kind', 'model')}-{meta.get('context', Path(path).stem)}"
     return re.sub(r"[^A-Za-z0-9_\-]", "-", name), NeuroMHE(cfg, WeightMap(horizon=horizon), net)
