@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cnmhe._devices import shard_batch
 from cnmhe.sim._closed_loop import init_carry, run_frames
 from cnmhe.sim._loop_types import LoopConfig, Scenario
 
@@ -95,6 +96,11 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         init, run = _init_batch, _run_batch
     else:
         init, run = _init_single, _run_single
+    if batched:  # split the flights over the CPU cores (a no-op on one device)
+        sc, key = shard_batch(sc), shard_batch(key)
+        if per_flight_estimator:
+            arrays, static = eqx.partition(estimator, eqx.is_array)
+            estimator = eqx.combine(shard_batch(arrays), static)
     carry = init(cfg, estimator, _slice_refs(sc, 0, chunk_frames, axis), key)
     parts = []
     for a in range(0, n, chunk_frames):
