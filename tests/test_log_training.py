@@ -226,6 +226,7 @@ def test_cli_replay_with_the_bank_writes_the_chosen_context(bank, log_dir, tmp_p
     summary = json.loads((out / "summary.json").read_text())
     shares = summary["flights"][0]["chosen_contexts"]["bank-K2"]
     assert sum(shares.values()) == pytest.approx(1.0)
+    assert len(list(out.glob("force_*.png"))) == 1 and (out / "rmse.png").is_file()
 
 
 @pytest.mark.parametrize("args,match", [

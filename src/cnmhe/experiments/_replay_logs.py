@@ -235,7 +235,8 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
 
         first = log_names[0]
         result.files.append(plot_force_estimates(preps[0], estimates[first], names,
-                                                 out / f"force_{first}.png", title=first))
+                                                 out / f"force_{first}.png", title=first,
+                                                 tag_names=tag_names))
         result.files.append(plot_rmse_bars(result, out / "rmse.png"))
     result.files += [out / "summary.json", out / "summary.md"]
     atomic_write_text(out / "summary.md", summary_markdown(result))

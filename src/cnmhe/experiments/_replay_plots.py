@@ -17,6 +17,9 @@ from cnmhe.io import atomic_write_bytes
 
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:cyan",
            "tab:brown", "tab:olive")
+# context bands: pale colours, none of them an estimator's line colour
+_BANDS = ("0.75", "khaki", "lightskyblue", "lightpink", "palegreen", "navajowhite", "plum",
+          "paleturquoise")
 
 
 def _figure(size) -> Figure:
@@ -33,17 +36,24 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def plot_force_estimates(prep, estimates: dict, names: list[str], path: str | Path,
-                         title: str = "") -> Path:
+                         title: str = "", tag_names: dict | None = None) -> Path:
     """Three panels (x, y, z): the reference force and each estimator's estimate, mN, over time.
 
-    Lost packets (valid False) are shaded grey.
+    Lost packets (valid False) are shaded grey. For every estimator in `tag_names` (a
+    contextual bank: name -> its context names) a strip below shows which context's model set
+    the weights at each packet.
     """
     t = np.asarray(prep.info.t)
     t = t - t[0]
     F_ref = np.asarray(prep.info.F_true_w)
     lost = ~np.asarray(prep.meas.valid, bool)
-    fig = _figure((9, 6.5))
-    axes = fig.subplots(3, 1, sharex=True)
+    tag_names = {n: v for n, v in (tag_names or {}).items() if n in names}
+    fig = _figure((9, 6.5 + 0.9 * len(tag_names)))
+    axes = fig.subplots(3 + len(tag_names), 1, sharex=True,
+                        height_ratios=[3, 3, 3] + [1] * len(tag_names))
+    for ax, (n, labels) in zip(axes[3:], tag_names.items(), strict=True):
+        _context_strip(ax, t, np.asarray(estimates[n][2]), list(labels), n)
+    axes = axes[:3] if tag_names else axes
     for i, ax in enumerate(axes):
         if lost.any():
             ax.fill_between(t, 0, 1, where=lost, transform=ax.get_xaxis_transform(),
@@ -55,10 +65,22 @@ def plot_force_estimates(prep, estimates: dict, names: list[str], path: str | Pa
                     label=n if i == 0 else None)
         ax.set_ylabel(f"F_{'xyz'[i]} [mN]")
         ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("time since log start [s]")
+    fig.axes[-1].set_xlabel("time since log start [s]")
     axes[0].legend(loc="upper right", fontsize=8, ncols=min(4, len(names) + 1))
     axes[0].set_title(f"disturbance force, world frame{': ' + title if title else ''}")
     return _save(fig, Path(path))
+
+
+def _context_strip(ax, t, tag, labels: list[str], name: str) -> None:
+    """The recognised context at each packet (its best model set the weights): one pale band
+    per context, named in a legend."""
+    used = [k for k in np.unique(tag) if 0 <= k < len(labels)]
+    for j, k in enumerate(used):
+        ax.fill_between(t, 0, 1, where=tag == k, step="mid", color=_BANDS[j % len(_BANDS)],
+                        lw=0, label=labels[k])
+    ax.set_yticks([])
+    ax.set_ylabel(f"{name}\ncontext", rotation=0, ha="right", va="center", fontsize=8)
+    ax.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
 
 
 def plot_rmse_bars(result, path: str | Path) -> Path:
