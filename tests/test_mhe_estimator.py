@@ -30,9 +30,10 @@ THETA_CONST = jnp.asarray(default_theta(rw_force=0.002, rw_torque=2e-6, prior_fo
 
 
 def _corrupt(meas: DownlinkMeas) -> DownlinkMeas:
-    """Lost packets 60-62 and a NaN velocity in packet 80 (marked valid)."""
+    """Lost packets 60-62, a NaN velocity in packet 80 and an absurd but finite thrust
+    (1e200 N) in packet 90, both marked valid."""
     return meas._replace(valid=meas.valid.at[60:63].set(False),
-                         v_w=meas.v_w.at[80, 1].set(jnp.nan))
+                         v_w=meas.v_w.at[80, 1].set(jnp.nan), f=meas.f.at[90].set(1e200))
 
 
 @quick_jit
@@ -88,9 +89,11 @@ def test_protocol_matches_the_functional_api(flights, batch):
 def test_lost_and_bad_packets(batch):
     F, status, failures = np.asarray(batch[0][2]), np.asarray(batch[2][2]), np.asarray(batch[3][2])
     assert np.all(status[60:63] == STATUS_OK)  # lost packets: predict, nothing is wrong
-    assert status[80] & STATUS_BAD_INPUT
-    np.testing.assert_array_equal(F[80], F[79])  # the last good estimate is held
-    assert np.all(status[81:] == STATUS_OK) and failures[-1] == 1
+    for k in (80, 90):
+        assert status[k] & STATUS_BAD_INPUT
+        np.testing.assert_array_equal(F[k], F[k - 1])  # the last good estimate is held
+    assert np.all(status[81:90] == STATUS_OK) and np.all(status[91:] == STATUS_OK)
+    assert failures[-1] == 2
     assert np.all(np.isfinite(F))
     clean = np.asarray(batch[0][0])
     assert np.max(np.abs(F[100:] - clean[100:])) < 0.2 * np.linalg.norm(D_F)

@@ -21,6 +21,9 @@ def replay(
     recognise_from: str = typer.Option("window", help="with --bank: the force the recogniser "
                                                       "reads: window (the MHE window's model "
                                                       "residual) or estimate (the bank's own)"),
+    exact: bool = typer.Option(False, help="run the MHEs in the training setting (3 Gauss-Newton "
+                                           "iterations, tol 1e-9) instead of the faster "
+                                           "deployed one (2, 1e-6; the same force)"),
     example: bool = typer.Option(False, "--example", help="replay the example logs shipped "
                                                           "with the package"),
     out: Path = typer.Option(Path("runs/replay"), help="output folder"),
@@ -50,14 +53,15 @@ def replay(
             warnings.simplefilter("always")
             flight_logs = read_logs(paths)
         vehicle = common_vehicle(flight_logs)
-        ests = baseline_estimators(vehicle)
+        ests = baseline_estimators(vehicle, exact=exact)
         if model is not None:
-            name, est = model_estimator(model, vehicle)
+            name, est = model_estimator(model, vehicle, exact=exact)
             ests[name] = est
         if bank is not None:
             from cnmhe.experiments._logbank import bank_estimator_from_folder
 
-            name, est = bank_estimator_from_folder(bank, vehicle, recognise_from=recognise_from)
+            name, est = bank_estimator_from_folder(bank, vehicle, recognise_from=recognise_from,
+                                                   exact=exact)
             ests[name] = est
     except LogValidationError as exc:
         _fail(str(exc))

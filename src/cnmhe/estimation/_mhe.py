@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe._types import Array, Bool, Float, Int
-from cnmhe.dynamics import VehicleParams, crazyflie21, quat_to_rot
+from cnmhe.dynamics import GRAVITY, VehicleParams, crazyflie21, quat_to_rot
 from cnmhe.estimation._mhe_grad import window_sensitivity
 from cnmhe.estimation._mhe_model import NW, NX, ModelParams, TransitionInputs, step
 from cnmhe.estimation._mhe_solver import MHEWindow, solve_window
@@ -43,7 +43,13 @@ from cnmhe.estimation._weights import EPS, N_THETA, R11, weight_schedule
 STATUS_OK = 0
 STATUS_NOT_CONVERGED = 1  # KKT residual above tolerance: estimate held at the last good one
 STATUS_NONFINITE = 2  # the solution had NaN/inf: estimate held at the last good one
-STATUS_BAD_INPUT = 4  # a packet marked valid had a non-finite field: treated as lost
+STATUS_BAD_INPUT = 4  # a valid-marked packet had a non-finite or absurd field: treated as lost
+
+# Beyond these a packet is garbage (an overflow, a unit mix-up), not a flight: it is treated
+# like a non-finite one, so that a finite but absurd number cannot wreck the window's solve.
+MAX_SPEED = 100.0  # m/s
+MAX_RATE = 100.0  # rad/s
+MAX_THRUST_WEIGHTS = 100.0  # collective thrust and body moment (per metre of arm), x m g
 
 # `MHEConfig.deployed()`: enough for the estimate (d_f exact, omega within 3e-8 rad/s of the
 # optimum), not for the gradient.
@@ -198,14 +204,18 @@ def mhe_init(cfg: MHEConfig, x0=None) -> MHEState:
         status=jnp.zeros((), jnp.int32), failures=jnp.zeros((), jnp.int32))
 
 
-def _sanitise(state: MHEState, meas: DownlinkMeas):
-    """(y, use_measurement, f, M_b, q_wb, bad) of a packet, held from the last slot if unusable."""
-    y_new = jnp.concatenate([jnp.asarray(meas.v_w), jnp.asarray(meas.omega_b)])
+def _sanitise(state: MHEState, meas: DownlinkMeas, weight=jnp.inf):
+    """(y, use_measurement, f, M_b, q_wb, bad) of a packet, held from the last slot if unusable
+    (non-finite, or beyond MAX_SPEED / MAX_RATE / MAX_THRUST_WEIGHTS x `weight` = m g)."""
+    v, om = jnp.asarray(meas.v_w), jnp.asarray(meas.omega_b)
+    y_new = jnp.concatenate([v, om])
     q = jnp.asarray(meas.q_wb)
     qn = jnp.linalg.norm(q)
-    finite_y = jnp.all(jnp.isfinite(y_new))
-    finite_u = (jnp.all(jnp.isfinite(q)) & jnp.isfinite(meas.f) & jnp.all(jnp.isfinite(meas.M_b))
-                & (qn > 0.5))
+    # comparisons are False for NaN, so these also catch non-finite values
+    finite_y = jnp.all(jnp.abs(v) <= MAX_SPEED) & jnp.all(jnp.abs(om) <= MAX_RATE)
+    limit = MAX_THRUST_WEIGHTS * weight
+    finite_u = (jnp.all(jnp.isfinite(q)) & (jnp.abs(meas.f) <= limit)
+                & jnp.all(jnp.abs(jnp.asarray(meas.M_b)) <= limit) & (qn > 0.5))
     valid = jnp.asarray(meas.valid, bool)
     use_y = valid & finite_y
     use_u = valid & finite_u
@@ -231,7 +241,7 @@ def _transition_inputs(N: int, f, M_b, q_wb, n_real) -> TransitionInputs:
 
 
 def _push(cfg: MHEConfig, state: MHEState, meas: DownlinkMeas):
-    y, use_y, f, M_b, q, bad = _sanitise(state, meas)
+    y, use_y, f, M_b, q, bad = _sanitise(state, meas, cfg.vehicle.mass * GRAVITY)
 
     def roll(a, new):
         return jnp.concatenate([a[1:], new[None]], 0)

@@ -24,7 +24,7 @@ from cnmhe.contextual._bank import write_manifest
 from cnmhe.contextual._recognizer import drag_coefficient, fit_prototypes
 from cnmhe.experiments._logset import LogSet, log_context_space, rmse_by_context
 from cnmhe.experiments._logtrain import log_train_config, train_from_logs, training_flights
-from cnmhe.experiments._replay_models import baseline_estimators, model_estimator
+from cnmhe.experiments._replay_models import baseline_estimators, model_estimator, replay_config
 from cnmhe.io import atomic_write_text
 from cnmhe.learning._train import TrainConfig, TrainResult, save_trained
 
@@ -141,11 +141,11 @@ def select_from_logs(ls: LogSet, budget: int, out: str | Path, cfg: TrainConfig,
 
 
 def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None = None,
-                               recognise_from: str = "window"):
+                               recognise_from: str = "window", exact: bool = False):
     """(name, BankEstimator) of a bank folder for replay: the GP picks (the first `budget`, or
     the manifest's budget), each context's model = the pick with the lowest V on it, the context
     recognised online from the manifest's prototypes, reading `recognise_from`'s force (see
-    `cnmhe.contextual._recognizer`).
+    `cnmhe.contextual._recognizer`); the MHE in the setting of `replay_config(exact)`.
 
     Works for banks built from logs (contexts = the logs' labels) and from the simulator
     (contexts = the 13 training contexts; prototypes indexed by them).
@@ -155,7 +155,6 @@ def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None 
     from cnmhe.contextual._bank import load_bank
     from cnmhe.contextual._recognizer import RecognizerConfig
     from cnmhe.contextual._switching import BankEstimator
-    from cnmhe.estimation._mhe import MHEConfig
     from cnmhe.experiments._contextual import load_net
 
     root = Path(root)
@@ -192,6 +191,7 @@ def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None 
         for j, c in enumerate(b.table.context_names):
             best[context_by_name(c).index] = best_in_v[j]
     nets = [load_net(b.model_file(p))[0] for p in picks]
-    est = BankEstimator.from_nets(nets, best, rec, mode="recognise", cfg=MHEConfig(vehicle=vehicle),
+    est = BankEstimator.from_nets(nets, best, rec, mode="recognise",
+                                  cfg=replay_config(exact, vehicle=vehicle),
                                   context_names=names, recognise_from=recognise_from)
     return f"bank-K{len(picks)}", est
