@@ -9,8 +9,8 @@ log and from episode to episode, as in simulated training; an episode is one pas
 context's training logs, and training stops when the episode's mean loss changes by less than
 `tol` or after `max_episodes`.
 
-Every log is padded to a multiple of CHUNK_FRAMES with lost packets (no update is taken on
-them), so logs of similar length share one compiled scan.
+Every log is padded to a multiple of TRAIN_CHUNK frames with lost packets (no update is taken
+on them), so logs of similar length share one compiled scan while little time goes to padding.
 """
 
 from __future__ import annotations
@@ -30,7 +30,6 @@ from cnmhe.dynamics import VehicleParams
 from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._weights import WeightMap
 from cnmhe.experiments._replay import (
-    CHUNK_FRAMES,
     ESTIMATOR_RATE_HZ,
     PreparedLog,
     _as_jax,
@@ -42,6 +41,8 @@ from cnmhe.learning._losses import LossConfig
 from cnmhe.learning._nets import build_net, net_spec
 from cnmhe.learning._online import LearningNeuroMHE
 from cnmhe.learning._train import TrainConfig, TrainResult, optimiser
+
+TRAIN_CHUNK = 100  # frames (2 s): a log is flown every episode, so padding costs every time
 
 
 def log_train_config(cfg: TrainConfig) -> TrainConfig:
@@ -89,7 +90,7 @@ class LogFlight:
 
 
 def training_flights(preps: Sequence[PreparedLog], names: Sequence[str],
-                     chunk: int = CHUNK_FRAMES) -> list[LogFlight]:
+                     chunk: int = TRAIN_CHUNK) -> list[LogFlight]:
     """Pad every log to a multiple of `chunk` (lost packets after the data) and check that it
     has a usable reference force."""
     out = []
