@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import optax
 
 import cnmhe  # noqa: F401  (float64)
+from cnmhe._devices import shard_batch
 from cnmhe.estimation._mhe import (
     MHEConfig,
     measured_features,
@@ -143,7 +144,9 @@ def main(argv=None) -> dict:
                for name in scans}
     rows = []
     for name, (fn, fargs) in fns.items():
-        bargs = tuple(batch(a) for a in fargs)  # train step: B independent learners
+        # train step: B independent learners; the batch split over the CPU devices as
+        # cnmhe's batched runs do (`shard_batch`)
+        bargs = shard_batch(tuple(batch(a) for a in fargs))
         batched = timed(jax.jit(jax.vmap(fn)), *bargs, repeats=max(5, args.repeats // 20))
         rows.append({"name": name, "single_ms": single[name], "single_per_s": 1e3 / single[name],
                      "in_scan_ms": in_scan.get(name, float("nan")), "batched_ms": batched,
