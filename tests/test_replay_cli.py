@@ -28,7 +28,7 @@ def test_baselines_are_the_ekf_and_the_fixed_weight_mhe_on_the_logs_vehicle():
 def test_replay_example_prints_the_rmse_table_and_writes_files(tmp_path, monkeypatch):
     # The CLI's own estimators, swapped for two cheap ones: this tests the command, not them.
     monkeypatch.setattr(_replay_models, "baseline_estimators",
-                        lambda vehicle: {"ekf": DisturbanceEKF(vehicle),
+                        lambda vehicle, exact=False: {"ekf": DisturbanceEKF(vehicle),
                                          "zero": ZeroEstimator()})
     out = tmp_path / "replay"
     r = runner.invoke(app, ["replay", "--example", "--out", str(out)])
