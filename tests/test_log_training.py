@@ -214,7 +214,7 @@ def test_bank_estimator_uses_the_best_pick_per_context_and_starts_calm(bank, log
 
 
 def test_cli_replay_with_the_bank_writes_the_chosen_context(bank, log_dir, tmp_path):
-    root, _ = bank
+    root, res = bank
     out = tmp_path / "replay"
     logs = [str(p) for p in sorted(log_dir.iterdir())][:2]
     r = runner.invoke(app, ["replay", *logs, "--bank", str(root), "--out", str(out)])
@@ -227,6 +227,12 @@ def test_cli_replay_with_the_bank_writes_the_chosen_context(bank, log_dir, tmp_p
     shares = summary["flights"][0]["chosen_contexts"]["bank-K2"]
     assert sum(shares.values()) == pytest.approx(1.0)
     assert len(list(out.glob("force_*.png"))) == 1 and (out / "rmse.png").is_file()
+    # a log a bank model was trained on is flagged as in-sample, a held-out one is not
+    for f in summary["flights"]:
+        trained = f["context"] in res["picks"] and f["name"].endswith("_s0")
+        assert f["trained_on_by"] == (["bank-K2"] if trained else [])
+    assert any(f["trained_on_by"] for f in summary["flights"])
+    assert "in-sample" in " ".join(r.output.split())
 
 
 @pytest.mark.parametrize("args,match", [

@@ -40,6 +40,7 @@ def replay(
         common_vehicle,
         example_log_paths,
         model_estimator,
+        training_digests,
     )
     from cnmhe.io import LogValidationError
 
@@ -54,15 +55,17 @@ def replay(
             flight_logs = read_logs(paths)
         vehicle = common_vehicle(flight_logs)
         ests = baseline_estimators(vehicle, exact=exact)
+        seen: dict[str, set] = {}
         if model is not None:
             name, est = model_estimator(model, vehicle, exact=exact)
-            ests[name] = est
+            ests[name], seen[name] = est, training_digests(model)
         if bank is not None:
+            from cnmhe.contextual._bank import load_bank
             from cnmhe.experiments._logbank import bank_estimator_from_folder
 
             name, est = bank_estimator_from_folder(bank, vehicle, recognise_from=recognise_from,
                                                    exact=exact)
-            ests[name] = est
+            ests[name], seen[name] = est, training_digests(*load_bank(bank).files)
     except LogValidationError as exc:
         _fail(str(exc))
     except (ValueError, FileNotFoundError) as exc:
@@ -73,7 +76,7 @@ def replay(
     with console.status(f"replaying {len(paths)} log(s) through {', '.join(ests)} "
                         "(the first run compiles)"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the replay's warnings are in the result, printed below
-        result = replay_logs(paths, ests, out, logs=flight_logs)
+        result = replay_logs(paths, ests, out, logs=flight_logs, trained_on=seen)
     wall = time.perf_counter() - t0
     t = Table(title=f"force RMSE against the log's reference \\[mN], per flight "
                     f"({wall:.1f} s)")
@@ -100,6 +103,9 @@ def replay(
     for f in result.flights:
         for w in f["warnings"]:
             console.print(f"[yellow]{f['name']}:[/] {w}")
+        if f["trained_on_by"]:
+            console.print(f"[yellow]{f['name']}:[/] {', '.join(f['trained_on_by'])} was trained "
+                          "on this log: its RMSE here is in-sample")
     console.print(f"wrote {out}/summary.json, summary.md, rmse.png and {len(result.flights)} "
                   "estimate file(s)")
 

@@ -29,6 +29,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from cnmhe.experiments._logtrain import log_digest
 from cnmhe.experiments._metrics import mean_interval
 from cnmhe.experiments._replay import PreparedLog, prepare_log, replay_batch
 from cnmhe.io import (
@@ -165,7 +166,9 @@ def summary_markdown(result: ReplayResult) -> str:
     for f in result.flights:
         vals = ["-" if f["rmse"][n] is None else f"{1e3 * f['rmse'][n]:.2f}"
                 for n in result.estimators]
-        lines.append(f"| {f['name']} | {f['context']} | {f['n_frames']} | "
+        mark = " (in training set of " + ", ".join(f["trained_on_by"]) + ")" \
+            if f.get("trained_on_by") else ""
+        lines.append(f"| {f['name']}{mark} | {f['context']} | {f['n_frames']} | "
                      f"{f['force_source']} | " + " | ".join(vals) + " |")
     return "\n".join(lines) + "\n"
 
@@ -173,7 +176,8 @@ def summary_markdown(result: ReplayResult) -> str:
 def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
                 out_dir: str | Path, *, rate_hz: float = 50.0, plots: bool = True,
                 config: ValidationConfig | None = None, logs=None,
-                batch_size: int = 32) -> ReplayResult:
+                batch_size: int = 32, trained_on: Mapping[str, set] | None = None
+                ) -> ReplayResult:
     """Replay logs through estimators and write estimates, summary and plots into `out_dir`.
 
     Args:
@@ -185,6 +189,8 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
         config: validation thresholds.
         logs: the FlightLogs of `paths` if the caller has read them already (`read_logs`).
         batch_size: logs per vmapped replay call (memory bound for many long logs).
+        trained_on: estimator name -> digests of its training logs (`training_digests`); a
+            flight an estimator was trained on lists it under "trained_on_by" (in-sample).
     Raises:
         LogValidationError: any log fails validation (every problem listed; nothing written).
         ValueError: bad estimator names or no paths.
@@ -209,12 +215,15 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
         F_ref, valid = np.asarray(prep.info.F_true_w), np.asarray(prep.meas.valid)
         t = np.asarray(prep.info.t)
         chosen = {n: _chosen_share(est[n][2], valid, tag_names[n]) for n in tag_names}
+        digest = log_digest(prep) if trained_on else None
+        seen = [n for n in names if digest in (trained_on or {}).get(n, ())]
         flights.append({
             "name": lname, "path": str(path), "context": prep.log.meta.context,
             "n_frames": len(prep), "duration_s": float(t[-1] - t[0]),
             "valid_fraction": float(valid.mean()), "force_source": prep.force_source,
             "moment_source": prep.moment_source, "resample": prep.resample.as_dict(),
             "warnings": list(prep.warnings), "chosen_contexts": chosen,
+            "trained_on_by": seen,
             "rmse": {n: force_rmse(est[n][0], F_ref, valid) for n in names}})
     ctx_labels = sorted({f["context"] for f in flights})
     contexts = {c: {n: _interval([f["rmse"][n] for f in flights if f["context"] == c])

@@ -81,3 +81,15 @@ def model_estimator(path: str | Path, vehicle: VehicleParams, exact: bool = Fals
     cfg = replay_config(exact, horizon=horizon, dt=float(mhe.get("dt", 0.02)), vehicle=vehicle)
     name = f"{meta.get('kind', 'model')}-{meta.get('context', Path(path).stem)}"
     return re.sub(r"[^A-Za-z0-9_\-]", "-", name), NeuroMHE(cfg, WeightMap(horizon=horizon), net)
+
+
+def training_digests(*paths: str | Path) -> set[str]:
+    """The SHA-256 digests of the logs the model files were trained on (empty for models
+    trained in the simulator); `replay_logs(trained_on=...)` flags those logs."""
+    from cnmhe.learning._artifact import read_meta
+
+    out: set[str] = set()
+    for p in paths:
+        logs = read_meta(p)[0].get("training", {}).get("logs") or []
+        out |= {d["sha256"] for d in logs if "sha256" in d}
+    return out
