@@ -152,8 +152,10 @@ def evaluate(
     tables = "\n\n".join([
         format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {method}, {seeds} seeds"),
         format_table(summarize(rows, "max_ape"), f"max APE [m], {method}, {seeds} seeds")])
-    (out / "rows.json").write_text(json.dumps(rows, indent=1))
-    (out / "table.md").write_text(tables + "\n")
+    from cnmhe.io import atomic_write_text
+
+    atomic_write_text(out / "rows.json", json.dumps(rows, indent=1))
+    atomic_write_text(out / "table.md", tables + "\n")
     console.print(tables)
     console.print(f"wrote {out}/rows.json and table.md")
 

@@ -104,7 +104,7 @@ class BankEstimator(eqx.Module):
 
     def init(self, x0=None) -> BankState:
         z = jnp.asarray(self.rec.initial, jnp.int32)
-        return BankState(mhe_init(self.cfg), rec_init(self.rec), z, self.best_model[z])
+        return BankState(mhe_init(self.cfg, x0), rec_init(self.rec), z, self.best_model[z])
 
     def _context(self, st: BankState, info):
         by_mode = jnp.stack([

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cnmhe.io import atomic_write_text
 from cnmhe.world import CONTEXTS
 
 
@@ -94,5 +95,5 @@ def recognition_study(bank_dir: Path, out: Path, seeds: int = 2) -> dict:
     plot_confusion(C, out / "recognition.png")
     res = {"confusion": C.tolist(), "accuracy": acc, "labels": [c.name for c in CONTEXTS],
            "seeds": seeds_}
-    (out / "recognition.json").write_text(json.dumps(res, indent=1))
+    atomic_write_text(out / "recognition.json", json.dumps(res, indent=1))
     return res

@@ -221,8 +221,7 @@ def stack_packets(items, chunk: int = CHUNK_FRAMES):
         items: sequence of (DownlinkMeas, FrameInfo) pairs (leading axis T_b each).
         chunk: L is the longest T_b rounded up to a multiple of chunk.
     Returns:
-        (meas (B, L, ...), info (B, L, ...), lengths (B,) int). These are also the inputs a
-        training loop or a selection study over logs needs (valid masks the padding).
+        (meas (B, L, ...), info (B, L, ...), lengths (B,) int); valid masks the padding.
     """
     items = list(items)
     if not items:
