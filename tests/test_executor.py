@@ -42,7 +42,9 @@ class Recorder:
 def batch_jobs(marker):
     """One batch exercising every behaviour, so each executor starts its workers once."""
     return [
-        {"kind": "ordered", "value": 0, "after": marker},  # cannot finish before job 1
+        # cannot finish before job 1, and finishes well after it: Ray's wait lists ready results
+        # in submission order, so two that finish within one poll would be seen as 0 then 1
+        {"kind": "ordered", "value": 0, "after": marker, "delay": 0.5},
         {"kind": "ordered", "value": 1, "delay": 0.2, "marker": marker},
         *({"kind": "sum_of_squares", "n": n, "scale": 0.1} for n in NS),  # jobs 2-5
         {"kind": "fails_on", "x": 2, "bad": 2},  # job 6

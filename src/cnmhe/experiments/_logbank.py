@@ -109,18 +109,17 @@ def select_from_logs(ls: LogSet, budget: int, out: str | Path, cfg: TrainConfig,
     out = Path(out)
     say = say or (lambda m: None)
     baseline = {n: rmse_by_context(ls, e)[0] for n, e in baseline_estimators(ls.vehicle).items()}
-    if np.all(np.isnan(baseline["mhe"])):
-        raise ValueError("no validation log has a reference force; V cannot be evaluated. Fix: "
-                         "add F_res_x..F_res_z or acc_x..acc_z to the logs")
+    blind = [c for c, v in zip(space.names, baseline["mhe"], strict=True) if not np.isfinite(v)]
+    if blind:
+        raise ValueError(f"contexts {blind}: no validation log has a reference force, so V "
+                         "cannot be evaluated there. Fix: add F_res_x..F_res_z or acc_x..acc_z "
+                         "to their logs, or leave them out with --contexts")
 
     def train_and_evaluate(i: int) -> np.ndarray:
         ctx = space.names[i]
         say(f"training {ctx} from {len(ls.train[ctx])} log(s)")
         path = _save(out, ctx, _train(ls, ctx, cfg, progress), ls)
-        row, _ = rmse_by_context(ls, model_estimator(path, ls.vehicle)[1])
-        # A context without a reference force cannot be scored; the GP needs a number: the
-        # hand-tuned MHE's value there (no better, no worse than not training).
-        return np.where(np.isfinite(row), row, np.nan_to_num(baseline["mhe"], nan=1.0))
+        return rmse_by_context(ls, model_estimator(path, ls.vehicle)[1])[0]
 
     trace = select_contexts(space, budget, train_and_evaluate, selection or SelectionConfig())
     order = list(trace.names)

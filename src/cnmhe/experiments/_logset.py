@@ -140,7 +140,10 @@ def log_context_space(ls: LogSet) -> ContextSpace:
         raise ValueError(f"contexts {unknown} have no context_value and are not simulator "
                          "contexts; add a numeric context_value (for example the wind speed in "
                          "m/s) to the metadata of their logs, or leave them out with --contexts")
-    return ContextSpace.paper(contexts=[context_by_name(c) for c in ls.contexts])
+    space = ContextSpace.paper(contexts=[context_by_name(c) for c in ls.contexts])
+    if space.names != tuple(ls.contexts):  # rows of V are in ls.contexts' order
+        raise RuntimeError(f"context space order {space.names} differs from {ls.contexts}")
+    return space
 
 
 def rmse_by_context(ls: LogSet, estimator, indices: Sequence[int] | None = None,
