@@ -96,14 +96,11 @@ def load_log_set(paths: Sequence[str | Path], holdout: int = 1, config=None,
     for c in contexts:
         idx = sorted((i for i, log in enumerate(logs) if log.meta.context == c),
                      key=lambda i: paths[i].name)
-        if len(idx) > holdout:
-            train[c] = idx[:len(idx) - holdout] if holdout else idx
-            validation[c] = idx[len(idx) - holdout:] if holdout else idx
-            if holdout == 0:
-                shared.append(c)
-        else:
+        if holdout == 0 or len(idx) <= holdout:  # no log to spare: use them for both
             train[c] = validation[c] = idx
             shared.append(c)
+        else:
+            train[c], validation[c] = idx[:-holdout], idx[-holdout:]
     return LogSet(paths, names, preps, contexts, train, validation, shared, vehicle)
 
 
