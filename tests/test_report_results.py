@@ -1,5 +1,5 @@
 """The results schema (validation, JSON round trip) and the per-cell statistics: means and
-Student-t intervals against hand-computed values, hover corner averaging, crash handling."""
+log-scale t intervals against hand-computed values, hover corner averaging, crash handling."""
 
 import json
 import math
@@ -13,8 +13,8 @@ from cnmhe.report import (
     FlightRow,
     aggregate,
     crash_counts,
+    mean_interval,
     mean_over_cells,
-    mean_t_interval,
 )
 
 # Two-sided 95 % Student-t quantiles t_{0.975, dof}, from printed tables (not from scipy).
@@ -45,27 +45,38 @@ def results():
     return EvalResults(rows, ("base", "one"), {"dt": 0.02}, (0, 1, 2, 3, 4), "synthetic")
 
 
-def test_student_t_interval_matches_the_hand_computation():
-    m, lo, hi = mean_t_interval([0.1, 0.2, 0.3])
-    half = T975[2] * 0.1 / math.sqrt(3)  # s = 0.1 with ddof 1
+def cox(values, t):
+    """The interval of cnmhe._intervals written out: exp(ybar + s^2/2 -+ t sqrt(s^2/n +
+    s^4/(2(n-1)))), y = log x, with the printed quantile t."""
+    y = [math.log(v) for v in values]
+    n = len(y)
+    ybar = sum(y) / n
+    s2 = sum((v - ybar) ** 2 for v in y) / (n - 1)
+    half = t * math.sqrt(s2 / n + s2**2 / (2 * (n - 1)))
+    return math.exp(ybar + s2 / 2 - half), math.exp(ybar + s2 / 2 + half)
+
+
+def test_cell_interval_matches_the_hand_computation():
+    m, lo, hi = mean_interval([0.1, 0.2, 0.3])
     assert m == pytest.approx(0.2)
-    assert (lo, hi) == pytest.approx((0.2 - half, 0.2 + half), rel=1e-6)
-    m, lo, hi = mean_t_interval([1.0, 2.0, 4.0, 5.0, 3.0])
-    half = T975[4] * math.sqrt(2.5) / math.sqrt(5)
-    assert (m, hi - m) == pytest.approx((3.0, half), rel=1e-6)
-    assert all(math.isnan(x) for x in mean_t_interval([]))
-    m, lo, hi = mean_t_interval([0.4])
+    assert (lo, hi) == pytest.approx(cox([0.1, 0.2, 0.3], T975[2]), rel=1e-6)
+    m, lo, hi = mean_interval([1.0, 2.0, 4.0, 5.0, 3.0])
+    assert m == pytest.approx(3.0)
+    assert (lo, hi) == pytest.approx(cox([1.0, 2.0, 4.0, 5.0, 3.0], T975[4]), rel=1e-6)
+    assert all(math.isnan(x) for x in mean_interval([]))
+    m, lo, hi = mean_interval([0.4])
     assert m == 0.4 and math.isnan(lo) and math.isnan(hi)
     with pytest.raises(ValueError, match="confidence"):
-        mean_t_interval([1.0, 2.0], confidence=1.5)
+        mean_interval([1.0, 2.0], confidence=1.5)
 
 
 def test_square_cell_is_the_mean_over_seeds(results):
     c = aggregate(results)[("base", 1, "square")]
     assert (c.n, c.n_flights, c.n_crashed) == (3, 3, 0)
     assert c.values == pytest.approx((0.1, 0.2, 0.3))
-    assert c.half_width == pytest.approx(T975[2] * 0.1 / math.sqrt(3), rel=1e-6)
-    assert c.format() == f"0.200 ± {T975[2] * 0.1 / math.sqrt(3):.3f}"
+    lo, hi = cox([0.1, 0.2, 0.3], T975[2])
+    assert (c.lo, c.hi) == pytest.approx((lo, hi), rel=1e-6)
+    assert c.format() == f"0.200 [{lo:.3f}, {hi:.3f}]" and not c.few
     # max_ape is twice the RMSE in this data set
     assert aggregate(results, "max_ape")[("base", 1, "square")].mean == pytest.approx(0.4)
 
@@ -75,7 +86,7 @@ def test_hover_averages_the_four_corners_per_seed_first(results):
     assert c.values == pytest.approx((0.25, 0.2, 0.3))  # corner means of seeds 0, 1, 2
     assert (c.n, c.n_flights) == (3, 12)
     assert c.mean == pytest.approx(0.25)
-    assert c.half_width == pytest.approx(T975[2] * 0.05 / math.sqrt(3), rel=1e-6)
+    assert (c.lo, c.hi) == pytest.approx(cox([0.25, 0.2, 0.3], T975[2]), rel=1e-6)
 
 
 def test_crashed_flights_are_counted_not_averaged(results):
@@ -83,20 +94,21 @@ def test_crashed_flights_are_counted_not_averaged(results):
     c = cells[("base", 1, "figure8")]
     assert (c.n, c.n_flights, c.n_crashed) == (4, 5, 1)
     assert c.mean == pytest.approx(0.23)
-    s = math.sqrt((0.03**2 + 0.01**2 + 0.01**2 + 0.03**2) / 3)
-    assert c.half_width == pytest.approx(T975[3] * s / 2, rel=1e-6)
-    assert c.format() == f"0.230 ± {T975[3] * s / 2:.3f} (1/5 crashed)"
+    lo, hi = cox([0.20, 0.22, 0.24, 0.26], T975[3])
+    assert (c.lo, c.hi) == pytest.approx((lo, hi), rel=1e-6)
+    assert c.format() == f"0.230 [{lo:.3f}, {hi:.3f}] (1/5 crashed)"
     h = cells[("base", 2, "hover")]  # seed 1 lost a corner: seeds 0 and 2 remain
     assert h.values == pytest.approx((0.1, 0.3))
     assert (h.n, h.n_flights, h.n_crashed) == (2, 12, 1)
-    assert "(1/12 crashed)" in h.format()
+    assert 0 < h.lo < h.hi  # two seeds: a wide interval, never below zero, marked too few
+    assert h.few and h.format().endswith("(n = 2: too few) (1/12 crashed)")
     assert crash_counts(results)[("base", 1, "figure8")] == (1, 5)
 
 
 def test_empty_single_and_fully_crashed_cells_format_honestly(results):
     cells = aggregate(results)
     assert cells[("one", 1, "square")].format() == "—"
-    assert cells[("one", 3, "square")].format() == "0.500 (n = 1)"
+    assert cells[("one", 3, "square")].format() == "0.500 (n = 1: too few)"
     dead = CellStats(math.nan, math.nan, math.nan, 0, 5, 5, ())
     assert dead.format() == "crashed (5/5)" and not dead.finite
     assert set(cells) == {(m, e, t) for m in ("base", "one") for e, t in TABLE1_COLUMNS}

@@ -8,8 +8,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from cnmhe._intervals import format_mean_interval, mean_interval
 from cnmhe.experiments._methods import Method
-from cnmhe.experiments._metrics import flight_metrics, mean_interval
+from cnmhe.experiments._metrics import flight_metrics
 from cnmhe.sim import LoopConfig, environment_scenario, sim_keys, simulate, stack_scenarios
 from cnmhe.world import CONTEXTS
 
@@ -104,7 +105,8 @@ def summarize(rows: list[dict], key: str = "rmse_ape") -> dict:
 
 
 def format_table(summary: dict, title: str) -> str:
-    """Markdown table: environments x trajectories, mean [95 % interval] (crashes counted)."""
+    """Markdown table: environments x trajectories, mean [95 % interval] (crashes counted; a
+    cell of fewer than three seeds is marked as too few)."""
     envs = sorted({e for e, _ in summary})
     trajs = [t for t in EVAL_TRAJECTORIES if any(t == tt for _, tt in summary)]
     head = "| env | " + " | ".join(trajs) + " |"
@@ -113,7 +115,7 @@ def format_table(summary: dict, title: str) -> str:
         cells = []
         for t in trajs:
             m, lo, hi, n, nc = summary[(e, t)]
-            cell = f"{m:.4f} [{lo:.4f}, {hi:.4f}]" if n else "all crashed"
+            cell = format_mean_interval(m, lo, hi, n, digits=4) if n else "all crashed"
             if nc:
                 cell += f" ({nc} crashed)"
             cells.append(cell)

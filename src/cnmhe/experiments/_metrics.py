@@ -1,10 +1,12 @@
 """Flight metrics: absolute position error (the paper's APE), its RMSE and maximum, the
-disturbance-estimate error, and crash reporting (a crashed flight is never a number)."""
+disturbance-estimate error, and crash reporting (a crashed flight is never a number).
+`mean_interval` (re-exported from cnmhe._intervals) is the interval every summary uses."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from cnmhe._intervals import mean_interval  # noqa: F401  (re-exported: the summaries use it)
 from cnmhe.sim import FlightRecord
 
 
@@ -61,17 +63,3 @@ def flight_metrics(rec: FlightRecord, *, has_estimate: bool, context_names=None)
             per[name] = float(np.sqrt(np.mean(e[ctx == c] ** 2)))
     out["per_context"] = per
     return out
-
-
-def mean_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
-    """Mean and a Student-t confidence interval (lo, hi) of the finite values."""
-    from scipy import stats
-
-    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], float)
-    if len(x) == 0:
-        return float("nan"), float("nan"), float("nan")
-    m = float(x.mean())
-    if len(x) < 2:
-        return m, m, m
-    h = float(stats.t.ppf(0.5 + confidence / 2, len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x)))
-    return m, m - h, m + h

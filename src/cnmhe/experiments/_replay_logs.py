@@ -11,7 +11,7 @@ only when everything has been computed are the files written, each atomically:
   world; NaN unknown);
 - `summary.json`: per flight the RMSE of each estimator's force against the reference, the
   resampling report and the warnings; per context label and over all flights the mean RMSE and
-  its 95 % interval (Student t over flights);
+  its 95 % interval over flights (cnmhe._intervals: positive, marked when n < 3);
 - `summary.md`: the same table in Markdown;
 - `force_<log>.png` (estimates against the reference over time, first log) and `rmse.png`
   (RMSE per estimator and context).
@@ -29,8 +29,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from cnmhe._intervals import few_for_interval, format_mean_interval, mean_interval
 from cnmhe.experiments._logtrain import log_digest
-from cnmhe.experiments._metrics import mean_interval
 from cnmhe.experiments._replay import PreparedLog, prepare_log, replay_batch
 from cnmhe.io import (
     LogIssue,
@@ -56,7 +56,7 @@ class ReplayResult:
         contexts: context label -> estimator -> {mean, lo, hi, n} of the flights' RMSE.
         overall: estimator -> {mean, lo, hi, n} over every flight.
         estimates: log name -> estimator -> (F (T, 3), tau (T, 3)).
-        files: what was written (paths).
+        files: what was written (paths; names only in as_dict(), relative to the folder).
     """
 
     estimators: list[str]
@@ -69,7 +69,7 @@ class ReplayResult:
     def as_dict(self) -> dict:
         return {"estimators": self.estimators, "flights": self.flights,
                 "contexts": self.contexts, "overall": self.overall,
-                "files": [str(p) for p in self.files]}
+                "files": [Path(p).name for p in self.files]}  # all in the summary's folder
 
 
 def check_estimator_names(estimators: Mapping[str, object]) -> list[str]:
@@ -117,6 +117,10 @@ def _interval(values) -> dict:
     return {"mean": fin(m), "lo": fin(lo), "hi": fin(hi), "n": len(vals)}
 
 
+def _nan(x) -> float:
+    return float("nan") if x is None else float(x)
+
+
 def _unique_names(paths: Sequence[Path]) -> list[str]:
     stems = [p.name.split(".")[0] or p.stem for p in paths]
     out = []
@@ -153,8 +157,9 @@ def summary_markdown(result: ReplayResult) -> str:
     """Force RMSE (mN) per estimator: one column per context, then all flights."""
     ctxs = list(result.contexts)
     cell = lambda s: ("-" if s["mean"] is None else
-                      f"{1e3 * s['mean']:.2f} [{1e3 * s['lo']:.2f}, {1e3 * s['hi']:.2f}] "
-                      f"(n={s['n']})")
+                      format_mean_interval(s["mean"], _nan(s["lo"]), _nan(s["hi"]), s["n"],
+                                           digits=2, scale=1e3)
+                      + ("" if few_for_interval(s["n"]) else f" (n={s['n']})"))
     lines = ["Force RMSE against the log's reference, mN: mean [95 % interval] over flights", "",
              "| estimator | " + " | ".join(ctxs) + " | all |",
              "|---" * (len(ctxs) + 2) + "|"]

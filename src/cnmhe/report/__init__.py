@@ -1,6 +1,7 @@
 """Figures and the report: the paper's evaluation (Table I, Figs. 4-7, the headline
 percentages) from an `EvalResults`, side by side with the paper's own numbers."""
 
+from cnmhe._intervals import mean_interval
 from cnmhe.report._aggregate import (
     MAX_APE_CASES,
     METRICS,
@@ -9,7 +10,6 @@ from cnmhe.report._aggregate import (
     aggregate,
     crash_counts,
     mean_over_cells,
-    mean_t_interval,
 )
 from cnmhe.report._claims import FULL_TOLERANCE_PCT, VERDICTS, Claim, assess_claims
 from cnmhe.report._fig_envs import plot_environments
@@ -44,7 +44,7 @@ __all__ = [
     "METRICS", "PAPER_HEADLINE", "PAPER_LABELS", "PAPER_MAX_APE_MEAN", "ROLES", "TABLE1",
     "TABLE1_BOLD", "TABLE1_COLUMNS", "VERDICTS", "CellStats", "Claim", "EvalResults",
     "FlightRow", "Headline", "aggregate", "assess_claims", "best_marks", "crash_counts",
-    "headline", "load_records", "mean_over_cells", "mean_t_interval", "paper_headline",
+    "headline", "load_records", "mean_interval", "mean_over_cells", "paper_headline",
     "plot_ape_over_time", "plot_budget", "plot_environments", "plot_flight_figures",
     "plot_max_ape", "plot_path_3d", "plot_selection", "read_record", "reduction",
     "shade_contexts", "short_name", "table1", "write_report",

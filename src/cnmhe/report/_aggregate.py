@@ -1,4 +1,4 @@
-"""Per-cell statistics of the evaluation: mean and 95 % Student-t interval over seeds.
+"""Per-cell statistics of the evaluation: mean and 95 % interval over seeds.
 
 A cell is (method, env, trajectory), as in Table I. The replication unit is the seed:
     square, figure-8  one flight per seed;
@@ -6,8 +6,10 @@ A cell is (method, env, trajectory), as in Table I. The replication unit is the 
                       trajectories are aggregated together", Table I caption).
 Crashes are counts, never numbers: a crashed flight adds to `n_crashed` and its seed is left out
 of the mean (for hover: a seed enters only if none of its corner flights crashed, so every
-seed's value averages the same kind of corner set). The interval is
-mean +- t_{(1 + confidence) / 2, n - 1} s / sqrt(n), s the sample standard deviation (ddof 1).
+seed's value averages the same kind of corner set). The interval is the modified Cox interval
+of a lognormal mean, a t-interval on the log of the values (cnmhe._intervals: why, and its
+coverage): it never goes below zero, as an RMSE cannot. Cells with fewer than three seeds say so
+when printed.
 """
 
 from __future__ import annotations
@@ -17,8 +19,13 @@ from collections import defaultdict
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
+from cnmhe._intervals import (
+    FEW_CAPTION,
+    few_for_interval,
+    format_mean_interval,
+    mean_interval,
+)
 from cnmhe.report._results import ENVS, EVAL_TRAJECTORIES, EvalResults
 
 METRICS: tuple[str, ...] = ("rmse_ape", "max_ape", "force_rmse")
@@ -35,7 +42,7 @@ class CellStats:
 
     Attributes:
         mean: mean over the seeds that flew without a crash (NaN if none).
-        lo, hi: the Student-t interval (NaN if fewer than two seeds).
+        lo, hi: the interval of `mean_interval` (NaN if fewer than two seeds).
         n: seeds in the mean.
         n_flights: flights in the cell (hover: corners x seeds).
         n_crashed: flights in the cell that crashed.
@@ -51,40 +58,33 @@ class CellStats:
     values: tuple[float, ...]
 
     @property
-    def half_width(self) -> float:
-        return 0.5 * (self.hi - self.lo)
-
-    @property
     def finite(self) -> bool:
         return math.isfinite(self.mean)
 
     def format(self, digits: int = 3) -> str:
-        """'0.231 ± 0.010 (1/5 crashed)'; '0.231 (n = 1)'; 'crashed (5/5)'; '—' when empty."""
+        """'0.231 [0.221, 0.242] (1/5 crashed)'; '0.231 (n = 1: too few)' (fewer than three
+        seeds, see `few_caption`); 'crashed (5/5)'; '—' when empty."""
         if self.n_flights == 0:
             return "—"
         crash = f" ({self.n_crashed}/{self.n_flights} crashed)" if self.n_crashed else ""
         if not self.finite:
             return f"crashed ({self.n_crashed}/{self.n_flights})" if self.n_crashed else "—"
-        if self.n < 2:
-            return f"{self.mean:.{digits}f} (n = {self.n}){crash}"
-        return f"{self.mean:.{digits}f} ± {self.half_width:.{digits}f}{crash}"
+        return format_mean_interval(self.mean, self.lo, self.hi, self.n, digits,
+                                    short=True) + crash
+
+    @property
+    def few(self) -> bool:
+        """Whether this cell's mean rests on too few seeds for an interval (n < 3)."""
+        return self.finite and few_for_interval(self.n)
 
 
-def mean_t_interval(values, confidence: float = 0.95) -> tuple[float, float, float]:
-    """(mean, lo, hi) with a two-sided Student-t interval, n - 1 degrees of freedom.
+# How the tables and figures describe their intervals.
+INTERVAL_WORDS = "mean [95 % interval] over seeds (t-interval of the log, never below 0)"
 
-    NaN for an empty list; lo = hi = NaN for a single value (no spread to estimate).
-    """
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence = {confidence!r}; allowed: a number in (0, 1)")
-    x = np.asarray(values, float)
-    if x.size == 0:
-        return math.nan, math.nan, math.nan
-    m = float(x.mean())
-    if x.size < 2:
-        return m, math.nan, math.nan
-    h = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * x.std(ddof=1) / math.sqrt(x.size))
-    return m, m - h, m + h
+
+def few_caption(cells) -> str:
+    """' ' + FEW_CAPTION when any of `cells` (CellStats) has too few seeds, else ''."""
+    return f" {FEW_CAPTION}" if any(c.few for c in cells) else ""
 
 
 def _check_metric(metric: str) -> None:
@@ -117,7 +117,7 @@ def aggregate(results: EvalResults, metric: str = "rmse_ape", confidence: float 
                 if any(x is None for x in xs):
                     continue
                 values.append(float(np.mean(xs)))
-            m, lo, hi = mean_t_interval(values, confidence)
+            m, lo, hi = mean_interval(values, confidence)
             out[(method, env, traj)] = CellStats(m, lo, hi, len(values), len(flights),
                                                  sum(r.crashed for r in flights), tuple(values))
     return out

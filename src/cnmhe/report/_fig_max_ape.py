@@ -71,5 +71,5 @@ def plot_max_ape(results: EvalResults, path: str | os.PathLike, roles=None) -> P
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, ncols=min(3, len(methods) + 1), loc="upper left")
     ax.set_title("Maximum APE, square and figure-8 (bars: mean over seeds, whiskers: 95 % "
-                 "t-interval)", fontsize=9)
+                 "interval, t on the log scale)", fontsize=9)
     return save_figure(fig, path)

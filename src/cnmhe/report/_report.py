@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from cnmhe.io import atomic_write_text
-from cnmhe.report._aggregate import MAX_APE_CASES, TABLE1_COLUMNS
+from cnmhe.report._aggregate import INTERVAL_WORDS, MAX_APE_CASES, TABLE1_COLUMNS
 from cnmhe.report._claims import Claim, assess_claims
 from cnmhe.report._fig_envs import plot_environments
 from cnmhe.report._fig_flights import ape_figure_name, path3d_figure_name, plot_flight_figures
@@ -63,8 +63,8 @@ def _make_figures(out_dir: Path, results, selection, table, study, records) -> l
     plot_max_ape(results, fig_dir / "max_ape.png")
     images.append(Image(f"{FIGURES}/max_ape.png",
                         "Maximum APE of the square and figure-8 flights (Fig. 6): bars the mean "
-                        "over seeds, whiskers the 95 % t-interval, diamonds the paper's "
-                        "averages."))
+                        "over seeds, whiskers the 95 % interval (t on the log scale), "
+                        "diamonds the paper's averages."))
     plot_environments(fig_dir / "environments.png")
     images.append(Image(f"{FIGURES}/environments.png",
                         "The three test environments (Figs. 4-5): quadrant contexts, fans (red "
@@ -171,7 +171,7 @@ def write_report(out_dir: str | os.PathLike, results: EvalResults, *, selection=
     ours_t1, paper_t1 = table1_blocks(results)
     head_table, head_notes = _headline_table(results)
     max_table = cell_table(results, "max_ape", MAX_APE_CASES,
-                           "Ours: maximum APE, m, mean ± 95 % t-interval over seeds.")
+                           f"Ours: maximum APE, m, {INTERVAL_WORDS}.")
     blocks = [Heading(TITLE, 1)]
     if results.notes:
         blocks.append(Paragraph(results.notes))

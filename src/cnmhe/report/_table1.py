@@ -1,8 +1,9 @@
 """Table I: RMSE APE per method (rows) and environment x trajectory (columns), ours beside the
 paper's.
 
-Each of our cells is the mean over seeds with its 95 % Student-t half width, and the crash count
-when flights crashed (see _aggregate.py). The paper's values are a second table of the same
+Each of our cells is the mean over seeds with its 95 % interval (a t-interval of the log, never
+below 0; 'too few' under three seeds), and the crash count when flights crashed (see
+_aggregate.py). The paper's values are a second table of the same
 layout (not paired cells: a 9-column table of "ours | paper" pairs is unreadable in Markdown).
 Best per column follows the paper's own marking, which `best_marks` reproduces exactly on the
 printed Table I: bold the lowest mean among the deployable methods (ties all bold), and bold a
@@ -16,7 +17,7 @@ import io
 import math
 from collections.abc import Mapping, Sequence
 
-from cnmhe.report._aggregate import TABLE1_COLUMNS, aggregate
+from cnmhe.report._aggregate import INTERVAL_WORDS, TABLE1_COLUMNS, aggregate, few_caption
 from cnmhe.report._paper import PAPER_LABELS, TABLE1, TABLE1_BOLD, resolve_roles
 from cnmhe.report._render import Table, render_markdown
 from cnmhe.report._results import EvalResults
@@ -70,6 +71,7 @@ def cell_table(results: EvalResults, metric: str, columns, caption: str, digits:
     rows = tuple((results.label(m), *(cells[(m, *c)].format(digits) for c in columns))
                  for m in results.methods)
     bold = tuple((False, *marks[m]) for m in results.methods)
+    caption += few_caption([cells[(m, *c)] for m in results.methods for c in columns])
     groups = _groups(columns)
     header = ("Method", *(column_title(e, t) for e, t in columns))
     return Table(header, rows, bold, caption, (("", 1), *groups) if groups else ())
@@ -100,7 +102,7 @@ def paper_table() -> Table:
 def table1_blocks(results: EvalResults, digits: int = 3, roles=None) -> tuple[Table, Table]:
     """(ours, paper's) Table I as report tables (column titles 'Env One Hover' etc.)."""
     ours = cell_table(results, "rmse_ape", TABLE1_COLUMNS,
-                      "Ours (simulation): RMSE APE, m, mean ± 95 % t-interval over seeds "
+                      f"Ours (simulation): RMSE APE, m, {INTERVAL_WORDS} "
                       "(hover: the four corners averaged per seed); bold = best per column.",
                       digits, _reference(results, roles))
     return ours, paper_table()
