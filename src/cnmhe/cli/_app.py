@@ -8,11 +8,16 @@ from rich.console import Console
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Contextual NeuroMHE: wind estimation and control for quadrotors.")
 console = Console()
+err_console = Console(stderr=True)  # errors, warnings and progress: stdout keeps the results
 
 
 def _fail(msg: str) -> None:
-    console.print(f"[bold red]error:[/] {msg}")
+    err_console.print(f"[bold red]error:[/] {msg}")
     raise typer.Exit(2)
+
+
+def _warn(msg: str) -> None:
+    err_console.print(f"[yellow]warning:[/] {msg}")
 
 
 def _progress():
@@ -26,4 +31,4 @@ def _progress():
     )
 
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TimeElapsedColumn(), TimeRemainingColumn(), console=console)
+                    TimeElapsedColumn(), TimeRemainingColumn(), console=err_console)

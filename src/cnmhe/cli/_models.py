@@ -7,13 +7,23 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from cnmhe.cli._app import _fail, _progress, app, console
+from cnmhe.cli._app import _fail, _progress, app, console, err_console
+from cnmhe.cli._outdir import check_output_folder
+from cnmhe.cli._outdir import claim as _claim
 
 
 def _train_config(loss: str, episodes: int, samples: int, net: str, lr: float = 1e-4):
+    """The TrainConfig of the CLI's options; a bad value is named by its option."""
     from cnmhe.learning._losses import LossConfig
     from cnmhe.learning._train import TrainConfig
 
+    for flag, value in (("--episodes", episodes), ("--samples", samples)):
+        if value < 1:
+            raise ValueError(f"{flag} must be >= 1, got {value}")
+    if not lr > 0:
+        raise ValueError(f"--lr must be > 0, got {lr}")
+    if net not in ("weightnet", "fixed"):
+        raise ValueError(f"--net {net!r}; allowed: weightnet, fixed")
     return TrainConfig(max_episodes=episodes, samples=samples, net=net, lr=lr,
                        loss=LossConfig(kind=loss))
 
@@ -43,11 +53,16 @@ def train(
     from cnmhe.learning._train import save_trained, train_contexts
     from cnmhe.world import CONTEXT_NAMES, context_by_name
 
+    try:
+        check_output_folder(out, "update")
+    except ValueError as exc:
+        _fail(str(exc))
     if logs is not None:
         from cnmhe.cli._logs import train_from_log_folder
 
-        train_from_log_folder(logs, context, out, episodes=episodes, net=net, lr=lr,
-                              holdout=holdout, loss=loss)
+        with _claim(out, "update"):
+            train_from_log_folder(logs, context, out, episodes=episodes, net=net, lr=lr,
+                                  holdout=holdout, loss=loss)
         return
     try:
         names = list(CONTEXT_NAMES) if context == "all" else [context_by_name(context).name]
@@ -55,20 +70,24 @@ def train(
     except ValueError as exc:
         _fail(str(exc))
     total = cfg.max_episodes * cfg.samples
-    with _progress() as bar:
+    with _claim(out, "update"), _progress() as bar:
         task = bar.add_task(f"training {', '.join(names)} (first flight compiles)", total=total)
-        results = train_contexts(names, cfg, checkpoint_dir=out / "checkpoints" / context,
-                                 resume=resume,
-                                 progress=lambda m, d, n: bar.update(task, completed=d,
-                                                                     description=m))
-    from cnmhe.report._training import plot_training_curve
+        try:
+            results = train_contexts(names, cfg, checkpoint_dir=out / "checkpoints" / context,
+                                     resume=resume,
+                                     progress=lambda m, d, n: bar.update(task, completed=d,
+                                                                         description=m))
+        except ValueError as exc:  # a checkpoint that does not fit (--resume)
+            _fail(str(exc))
+        from cnmhe.report._training import plot_training_curve
 
-    for name, r in results.items():
-        path = save_trained(out / "models" / f"{name}.cnmhe", r)
-        plot_training_curve(r.curve, out / "models" / f"{name}.curve.png", title=name)
-        last = r.curve[-1]["mean_loss"]
-        console.print(f"{name}: {len(r.curve)} episodes, final mean loss {last:.4g}, "
-                      f"{'converged' if r.converged else 'episode cap reached'}; wrote {path}")
+        for name, r in results.items():
+            path = save_trained(out / "models" / f"{name}.cnmhe", r)
+            plot_training_curve(r.curve, out / "models" / f"{name}.curve.png", title=name)
+            last = r.curve[-1]["mean_loss"]
+            console.print(f"{name}: {len(r.curve)} episodes, final mean loss {last:.4g}, "
+                          f"{'converged' if r.converged else 'episode cap reached'}; wrote "
+                          f"{path}")
 
 
 @app.command()
@@ -88,8 +107,8 @@ def select(
     logs: Path = typer.Option(None, help="select over the contexts of the flight logs in this "
                                          "folder (V by replay) instead of the simulator"),
     holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
-    contexts: str = typer.Option(None, help="with --logs: comma-separated labels to select over "
-                                            "(default every label in the logs)"),
+    contexts: str = typer.Option(None, help="comma-separated contexts to select over (default "
+                                            "the 13, or with --logs every label in the logs)"),
 ):
     """Contextual NeuroMHE (Algorithm 1): GP-select K contexts, train each, fill V; write the
     bank (models, V.json/csv/png, manifest.json with the selection trace). With --logs the
@@ -98,7 +117,12 @@ def select(
     from cnmhe.contextual import SelectionConfig
     from cnmhe.experiments import EXECUTORS
     from cnmhe.experiments._bankbuild import build_bank
+    from cnmhe.world import CONTEXT_NAMES, context_by_name
 
+    try:
+        check_output_folder(out, "update")
+    except ValueError as exc:
+        _fail(str(exc))
     if logs is not None:
         from cnmhe.cli._logs import select_from_log_folder
 
@@ -106,12 +130,20 @@ def select(
             sel = SelectionConfig(beta=beta, alpha_mode=alpha)
         except ValueError as exc:
             _fail(str(exc))
-        select_from_log_folder(logs, budget, out, episodes=episodes, holdout=holdout,
-                               selection=sel, loss=loss, contexts=contexts)
+        with _claim(out, "update"):
+            select_from_log_folder(logs, budget, out, episodes=episodes, holdout=holdout,
+                                   selection=sel, loss=loss, contexts=contexts)
         return
     try:
         if executor not in EXECUTORS:
             raise ValueError(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+        names = (list(CONTEXT_NAMES) if contexts is None else
+                 [context_by_name(c.strip()).name for c in contexts.split(",") if c.strip()])
+        if not 1 <= budget <= len(names):
+            raise ValueError(f"--budget {budget} must lie in 1..{len(names)} (the number of "
+                             "contexts)")
+        if seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {seeds}")
         cfg = _train_config(loss, episodes, samples, "weightnet")
         sel = SelectionConfig(beta=beta, alpha_mode=alpha)
         if workers < 1:
@@ -121,11 +153,12 @@ def select(
     import sys
 
     try:
-        with console.status("building the bank ...") as status:
+        with _claim(out, "update"), \
+                err_console.status("building the bank ...") as status:
             res = build_bank(out, budget, cfg.as_dict(), full=full, seeds=seeds,
                              executor=executor, workers=workers, selection=sel,
                              command=" ".join(["cnmhe", *sys.argv[1:]]),
-                             progress=lambda m: status.update(m))
+                             progress=lambda m: status.update(m), contexts=names)
     except ValueError as exc:
         _fail(str(exc))
     console.print(f"GP picks (K={budget}): {res['selection']['gp']['names'][:budget]}")

@@ -8,7 +8,11 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from cnmhe.cli._app import _fail, _progress, app, console
+from cnmhe.cli._app import _fail, _progress, app, console, err_console
+from cnmhe.cli._outdir import check_output_folder
+from cnmhe.cli._outdir import claim as _claim
+
+FORCE = typer.Option(False, "--force", help="replace OUT if it already holds a run's files")
 
 
 @app.command()
@@ -56,6 +60,7 @@ def fly(
     loss: float = typer.Option(0.0, help="radio packet-loss probability per 50 Hz packet"),
     latency: float = typer.Option(0.02, help="radio latency each way, s"),
     out: Path = typer.Option(None, help="output folder (default runs/fly-...)"),
+    force: bool = FORCE,
 ):
     """Fly one simulated flight and write metrics.json, flight.parquet and pictures."""
     from cnmhe.experiments import check_method
@@ -72,6 +77,8 @@ def fly(
             context_by_name(context)
         if seed < 0:
             raise ValueError(f"--seed must be >= 0, got {seed}")
+        out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
+        check_output_folder(out, "replace", force=force)
     except ValueError as exc:
         _fail(str(exc))
 
@@ -97,23 +104,23 @@ def fly(
                                       params=params)
     except ValueError as exc:
         _fail(str(exc))
-    out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
     t0 = time.perf_counter()
-    with _progress() as bar:
-        task = bar.add_task(f"{trajectory} in env {env} ({method}; the first chunk compiles)",
-                            total=int(sc.ref_p.shape[0]))
-        result = fly_one(m, sc, seed, cfg=cfg,
-                         progress=lambda done, total: bar.update(task, completed=done))
-    wall = time.perf_counter() - t0
-    meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
-            "seed": seed, "corner": corner, "vehicle": vehicle, "layout": layout,
-            "loss_prob": loss, "latency_s": latency, "wall_s": round(wall, 3)}
-    title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
-    field = sc.field
-    fans = [(field.fans.position_w[i], field.fans.direction_w[i]) for i in range(field.n_fans)
-            if float(field.fans.outlet_speed[i]) > 0]
-    metrics = write_flight(result, out, meta, fans=fans,
-                           bounds=(sc.bounds_lo, sc.bounds_hi), title=title)
+    with _claim(out, "replace", force) as dest:
+        with _progress() as bar:
+            task = bar.add_task(f"{trajectory} in env {env} ({method}; the first chunk "
+                                "compiles)", total=int(sc.ref_p.shape[0]))
+            result = fly_one(m, sc, seed, cfg=cfg,
+                             progress=lambda done, total: bar.update(task, completed=done))
+        wall = time.perf_counter() - t0
+        meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
+                "seed": seed, "corner": corner, "vehicle": vehicle, "layout": layout,
+                "loss_prob": loss, "latency_s": latency, "wall_s": round(wall, 3)}
+        title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
+        field = sc.field
+        fans = [(field.fans.position_w[i], field.fans.direction_w[i])
+                for i in range(field.n_fans) if float(field.fans.outlet_speed[i]) > 0]
+        metrics = write_flight(result, dest, meta, fans=fans,
+                               bounds=(sc.bounds_lo, sc.bounds_hi), title=title)
     _print_metrics(metrics, out)
 
 
@@ -125,6 +132,7 @@ def evaluate(
     model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
     bank: Path = typer.Option(None, help="model bank folder"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder"),
+    force: bool = FORCE,
 ):
     """Fly a method over environments x {hover (4 corners), square, figure-8} x seeds and write
     rows.json and table.md (RMSE APE and max APE, mean and 95 % interval over seeds)."""
@@ -142,20 +150,21 @@ def evaluate(
         if seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {seeds}")
         m = resolve_method(method, model=model, bank=bank)
+        check_output_folder(out, "replace", force=force)
     except ValueError as exc:
         _fail(str(exc))
     flights = grid_flights(env_list, seeds=range(seeds))
-    with _progress() as bar:
-        task = bar.add_task(f"{method}: {len(flights)} flights", total=len(flights))
-        rows, _ = run_grid(m, flights, progress=lambda d, n: bar.update(task, completed=d))
-    out.mkdir(parents=True, exist_ok=True)
-    tables = "\n\n".join([
-        format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {method}, {seeds} seeds"),
-        format_table(summarize(rows, "max_ape"), f"max APE [m], {method}, {seeds} seeds")])
-    from cnmhe.io import atomic_write_text
+    with _claim(out, "replace", force) as dest:
+        with _progress() as bar:
+            task = bar.add_task(f"{method}: {len(flights)} flights", total=len(flights))
+            rows, _ = run_grid(m, flights, progress=lambda d, n: bar.update(task, completed=d))
+        tables = "\n\n".join([
+            format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {method}, {seeds} seeds"),
+            format_table(summarize(rows, "max_ape"), f"max APE [m], {method}, {seeds} seeds")])
+        from cnmhe.io import atomic_write_text
 
-    atomic_write_text(out / "rows.json", json.dumps(rows, indent=1))
-    atomic_write_text(out / "table.md", tables + "\n")
+        atomic_write_text(dest / "rows.json", json.dumps(rows, indent=1))
+        atomic_write_text(dest / "table.md", tables + "\n")
     console.print(tables)
     console.print(f"wrote {out}/rows.json and table.md")
 
@@ -168,30 +177,63 @@ def reproduce(
     executor: str = typer.Option("local", help="serial, local (processes) or ray"),
     workers: int = typer.Option(2, help="parallel jobs"),
     seeds: int = typer.Option(None, help="flight seeds per cell (default 5, quick 2)"),
+    contexts: str = typer.Option(None, help="comma-separated training contexts (default the "
+                                            "13; fewer for a small trial run)"),
+    envs: str = typer.Option(None, help="comma-separated test environments (default 1,2,3)"),
+    trajectories: str = typer.Option(None, help="comma-separated test paths (default hover, "
+                                                "square, figure8)"),
+    episodes: int = typer.Option(None, help="most training episodes (default 20, quick 3)"),
+    samples: int = typer.Option(None, help="training flights per episode (default 5, quick 2)"),
+    budget: int = typer.Option(3, help="K of the contextual bank (the paper's 3)"),
 ):
     """The paper's evaluation in simulation: train, select K = 3, fly every method x
-    environment x trajectory x seed, write report.md / report.html with Table I and figures."""
+    environment x trajectory x seed, write report.md / report.html with Table I and figures.
+    A run into an existing OUT reuses what matches (the bank when its settings do)."""
     from cnmhe.experiments import EXECUTORS
+    from cnmhe.experiments._reproduce import plan
     from cnmhe.experiments._reproduce import reproduce as run
+    from cnmhe.trajectories import TRAJECTORIES
+    from cnmhe.world import context_by_name, environment
 
-    if executor not in EXECUTORS:
-        _fail(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
-    if seeds is not None and seeds < 2:
-        _fail(f"--seeds must be >= 2 (an interval needs two), got {seeds}")
+    overrides: dict = {"budget": budget}
+    try:
+        if executor not in EXECUTORS:
+            raise ValueError(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+        if seeds is not None and seeds < 2:
+            raise ValueError(f"--seeds must be >= 2 (an interval needs two), got {seeds}")
+        if contexts is not None:
+            overrides["contexts"] = [context_by_name(c.strip()).name
+                                     for c in contexts.split(",") if c.strip()]
+        if envs is not None:
+            overrides["envs"] = [environment(int(e)).index for e in envs.split(",") if e.strip()]
+        if trajectories is not None:
+            overrides["trajectories"] = [t.strip() for t in trajectories.split(",") if t.strip()]
+            bad = [t for t in overrides["trajectories"] if t not in TRAJECTORIES or t == "line"]
+            if bad:
+                raise ValueError(f"--trajectories {bad[0]!r}; allowed: hover, square, figure8")
+        for flag, value in (("episodes", episodes), ("samples", samples)):
+            if value is not None:
+                if value < 1:
+                    raise ValueError(f"--{flag} must be >= 1, got {value}")
+                overrides[flag] = value
+        plan(quick, seeds, **overrides)
+        check_output_folder(out, "update")
+    except ValueError as exc:
+        _fail(str(exc).replace("reproduce: budget", "--budget"))
     t0 = time.perf_counter()
-    with _progress() as bar:
+    with _claim(out, "update"), _progress() as bar:
         task = bar.add_task("reproduce", total=None)
 
         def say(msg):
             bar.update(task, description=msg)
-            console.log(msg)
+            bar.console.log(msg)
 
         def flights(desc, done, total):
             bar.update(task, completed=done, total=total)
 
         try:
             run(out, quick=quick, seeds=seeds, executor=executor, workers=workers, say=say,
-                bar=flights)
+                bar=flights, **overrides)
         except ValueError as exc:
             _fail(str(exc))
     console.print(f"done in {time.perf_counter() - t0:.0f} s: report at {out}/report.md and "
@@ -203,6 +245,7 @@ def recognition(
     bank: Path = typer.Argument(..., help="bank folder (with V and the fitted recogniser)"),
     out: Path = typer.Option(Path("runs/recognition"), help="output folder"),
     seeds: int = typer.Option(2, help="held-out flights per context"),
+    force: bool = FORCE,
 ):
     """Confusion matrix of the online recogniser on held-out training flights of every context
     (in-jet frames): OUT/recognition.json and OUT/recognition.png."""
@@ -210,12 +253,21 @@ def recognition(
 
     from cnmhe.experiments._recognition import recognition_study
 
-    out.mkdir(parents=True, exist_ok=True)
     try:
-        with console.status("flying held-out flights of every context ..."):
-            res = recognition_study(bank, out, seeds=seeds)
+        if seeds < 1:
+            raise ValueError(f"--seeds must be >= 1, got {seeds}")
+        from cnmhe.contextual._bank import load_bank
+
+        load_bank(bank)
+        check_output_folder(out, "replace", force=force)
     except ValueError as exc:
         _fail(str(exc))
+    with _claim(out, "replace", force) as dest:
+        try:
+            with err_console.status("flying held-out flights of every context ..."):
+                res = recognition_study(bank, dest, seeds=seeds)
+        except ValueError as exc:
+            _fail(str(exc))
     C = np.asarray(res["confusion"])
     per = np.diag(C) / np.maximum(C.sum(1), 1)
     for name, acc in zip(res["labels"], per, strict=True):

@@ -5,6 +5,7 @@ pool and Ray can run them."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -19,6 +20,16 @@ from cnmhe.world import CONTEXT_NAMES
 def _split(items: list, parts: int) -> list[list]:
     parts = max(1, min(parts, len(items)))
     return [items[i::parts] for i in range(parts)]
+
+
+def checkpoint_name(contexts: list[str]) -> str:
+    """The checkpoint folder of a training job, named by the contexts it trains (not by the
+    job's index), so that a later job for other contexts never finds this one's checkpoint."""
+    names = sorted(contexts)
+    if len(names) == 1:
+        return names[0]
+    digest = hashlib.sha1("+".join(names).encode()).hexdigest()[:10]
+    return f"{len(names)}ctx-{digest}"
 
 
 def train_job(contexts: list[str], config: dict, models_dir: str, checkpoint_dir: str) -> dict:
@@ -73,8 +84,8 @@ def train_models(root: Path, contexts: list[str], config: dict, *, executor: str
     if not missing:
         return {}
     jobs = [{"contexts": part, "config": config, "models_dir": str(models),
-             "checkpoint_dir": str(root / "checkpoints" / f"job{i}")}
-            for i, part in enumerate(_split(missing, workers))]
+             "checkpoint_dir": str(root / "checkpoints" / checkpoint_name(part))}
+            for part in _split(missing, workers)]
     results = run_jobs(train_job, jobs, executor=executor, max_workers=len(jobs),
                        progress=progress)
     merged = {}

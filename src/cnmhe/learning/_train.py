@@ -14,6 +14,8 @@ use seeds from EVAL_SEED_BASE on, so training never sees an evaluation flight.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -62,6 +64,9 @@ class TrainConfig:
     horizon: int = 10
 
     def __post_init__(self):
+        if isinstance(self.max_episodes, int) and self.min_episodes > self.max_episodes >= 1:
+            # the floor of the stopping test, not a demand: a cap below it simply wins
+            object.__setattr__(self, "min_episodes", self.max_episodes)
         checks = {"lr": self.lr > 0, "tol": self.tol >= 0, "max_episodes": self.max_episodes >= 1,
                   "min_episodes": 1 <= self.min_episodes <= self.max_episodes,
                   "samples": self.samples >= 1, "clip_norm": self.clip_norm > 0,
@@ -144,7 +149,7 @@ def train_contexts(contexts: list[str], cfg: TrainConfig | None = None, *,
     done_net: list = [None] * len(ctxs)
     t_start = time.perf_counter()
     ckdir = Path(checkpoint_dir) if checkpoint_dir else None
-    if resume and ckdir is not None and (ckdir / "progress.json").exists():
+    if resume and ckdir is not None and latest_checkpoint(ckdir) is not None:
         nets, opt_states, curves, done_net = _load_checkpoint(ckdir, ctxs, cfg, wm, mhe_cfg,
                                                              opt_states)
     scenarios = [stack_scenarios([training_scenario(c.name, n_frames=TRAIN_FRAMES) for c in ctxs])
@@ -204,41 +209,100 @@ def train_context(context: str, cfg: TrainConfig | None = None, **kw) -> TrainRe
     return train_contexts([context], cfg, **kw)[context_by_name(context).name]
 
 
+CHECKPOINT_PREFIX = "episode-"
+
+
 def _save_checkpoint(ckdir: Path, ctxs, cfg, nets, opt_states, curves, done_net):
+    """Write one episode's checkpoint as a unit: every file into a staging folder, then one
+    rename makes it CKDIR/episode-NNNN; older episodes are removed after. A kill at any moment
+    leaves either the previous checkpoint or this one, never a network of one episode beside
+    the optimiser state of another."""
     ckdir.mkdir(parents=True, exist_ok=True)
+    episodes = len(curves[0])
+    final = ckdir / f"{CHECKPOINT_PREFIX}{episodes:04d}"
+    staging = ckdir / f".staging-{os.getpid()}"
+    if staging.exists():
+        shutil.rmtree(staging)
+    staging.mkdir()
+    try:
+        _write_checkpoint_files(staging, ctxs, cfg, nets, opt_states, curves, done_net)
+        if final.exists():  # the same episode again (a resumed run that redid it)
+            shutil.rmtree(final)
+        _publish(staging, final)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    _prune(ckdir, keep=final)
+
+
+def _write_checkpoint_files(folder: Path, ctxs, cfg, nets, opt_states, curves, done_net):
     for i, c in enumerate(ctxs):
-        save_model(ckdir / f"{c.name}.cnmhe", nets[i],
+        save_model(folder / f"{c.name}.cnmhe", nets[i],
                    _meta(nets[i], cfg, c, curves[i], done_net[i] is not None))
         if done_net[i] is not None:
-            save_model(ckdir / f"{c.name}.done.cnmhe", done_net[i],
+            save_model(folder / f"{c.name}.done.cnmhe", done_net[i],
                        _meta(done_net[i], cfg, c, curves[i], True))
-        tmp = ckdir / f"{c.name}.opt.tmp"
-        eqx.tree_serialise_leaves(tmp, opt_states[i])
-        tmp.replace(ckdir / f"{c.name}.opt.eqx")
+        eqx.tree_serialise_leaves(folder / f"{c.name}.opt.eqx", opt_states[i])
     state = {"contexts": [c.name for c in ctxs], "episodes": len(curves[0]),
              "config": cfg.as_dict()}
-    tmp = ckdir / "progress.json.tmp"
-    tmp.write_text(json.dumps(state, indent=1))
-    tmp.replace(ckdir / "progress.json")
+    # progress.json last: a staging folder without it was cut short
+    (folder / "progress.json").write_text(json.dumps(state, indent=1))
+
+
+def _publish(staging: Path, final: Path) -> None:
+    os.replace(staging, final)
+
+
+def _prune(ckdir: Path, keep: Path) -> None:
+    for old in ckdir.glob(f"{CHECKPOINT_PREFIX}*"):
+        if old != keep and old.is_dir():
+            shutil.rmtree(old, ignore_errors=True)
+
+
+def latest_checkpoint(ckdir: Path) -> Path | None:
+    """The newest complete checkpoint folder in CKDIR, or None."""
+    done = sorted(p for p in Path(ckdir).glob(f"{CHECKPOINT_PREFIX}*")
+                  if p.is_dir() and p.name[len(CHECKPOINT_PREFIX):].isdigit())
+    return done[-1] if done else None
+
+
+def _resumable(config: dict) -> dict:
+    # The episode cap may change on resume: a run is extended with more episodes.
+    return {k: v for k, v in config.items() if k not in ("max_episodes", "min_episodes")}
 
 
 def _load_checkpoint(ckdir: Path, ctxs, cfg, wm, mhe_cfg, opt_like):
-    state = json.loads((ckdir / "progress.json").read_text())
-    if state["contexts"] != [c.name for c in ctxs]:
-        raise ValueError(f"checkpoint {ckdir} is for contexts {state['contexts']}, not "
-                         f"{[c.name for c in ctxs]}; use another folder or drop --resume")
-    if state["config"] != cfg.as_dict():
-        raise ValueError(f"checkpoint {ckdir} was made with another training configuration; "
-                         "use the same options or drop --resume")
+    folder = latest_checkpoint(ckdir)
+    damaged = (f"the checkpoint in {ckdir} is damaged ({{}}); delete that folder to start over, "
+               "or run without --resume")
+    try:
+        state = json.loads((folder / "progress.json").read_text())
+        saved = [str(c) for c in state["contexts"]]
+        saved_cfg = state["config"]
+        int(state["episodes"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(damaged.format(f"{folder.name}/progress.json: {exc}")) from exc
+    if saved != [c.name for c in ctxs]:
+        raise ValueError(f"the checkpoint in {ckdir} is for contexts {saved}, not "
+                         f"{[c.name for c in ctxs]}; use another --out or run without --resume")
+    if _resumable(saved_cfg) != _resumable(json.loads(json.dumps(cfg.as_dict()))):
+        diff = sorted(k for k in set(saved_cfg) | set(cfg.as_dict())
+                      if k not in ("max_episodes", "min_episodes")
+                      and saved_cfg.get(k) != json.loads(json.dumps(cfg.as_dict())).get(k))
+        raise ValueError(f"the checkpoint in {ckdir} was made with other training options "
+                         f"({', '.join(diff)} differ); resume with the same options (only "
+                         "--episodes may change), or run without --resume")
     skeleton = lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm, mhe_cfg.dt)
     nets, opts, curves, done = [], [], [], []
-    for i, c in enumerate(ctxs):
-        net, meta = load_model(ckdir / f"{c.name}.cnmhe", skeleton)
-        nets.append(net)
-        curves.append(meta["training"]["curve"])
-        opts.append(_load_opt_state(ckdir / f"{c.name}.opt.eqx", opt_like[i]))
-        d = ckdir / f"{c.name}.done.cnmhe"
-        done.append(load_model(d, skeleton)[0] if d.exists() else None)
+    try:
+        for i, c in enumerate(ctxs):
+            net, meta = load_model(folder / f"{c.name}.cnmhe", skeleton)
+            nets.append(net)
+            curves.append(meta["training"]["curve"])
+            opts.append(eqx.tree_deserialise_leaves(folder / f"{c.name}.opt.eqx", opt_like[i]))
+            d = folder / f"{c.name}.done.cnmhe"
+            done.append(load_model(d, skeleton)[0] if d.exists() else None)
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
+        raise ValueError(damaged.format(exc)) from exc
     return nets, opts, curves, done
 
 
@@ -252,12 +316,6 @@ def _meta(net, cfg: TrainConfig, ctx, curve, converged, wall=None) -> dict:
                          "seeds": [train_seed(ctx.index, s) for s in range(cfg.samples)]},
             "versions": {"jax": jax.__version__, "equinox": eqx.__version__,
                          "optax": optax.__version__}}
-
-
-def _load_opt_state(path: Path, like):
-    if not path.exists():
-        raise ValueError(f"checkpoint optimiser state {path} is missing; start without --resume")
-    return eqx.tree_deserialise_leaves(path, like)
 
 
 def save_trained(path: str | Path, result: TrainResult) -> Path:
