@@ -1,9 +1,17 @@
 """Sequential context selection: the outer loop of Algorithm 1 (Eqs. 4-7).
 
-First pick: the context nearest the centre of the embedding box (no model, no acquisition). Then,
-at every step: fit the GP on (embedded trained contexts, own-context losses V[i, c_i]), form the
-acquisition (Eq. 7) over every untrained candidate, pick the argmax (lowest index on ties), train
-and evaluate the model (one row of V), repeat until the budget K is spent.
+Three selectors (SELECTORS), one loop:
+- "paper": the paper's rule. First pick the context nearest the centre of the embedding box (no
+  model, no acquisition); then at every step fit the GP on (embedded trained contexts,
+  own-context losses V[i, c_i]), form the acquisition (Eq. 7) with the paper's alpha = 1e-3.
+- "fitted": the same with alpha of Eq. 6 refitted by least squares on the observed rows.
+- "transfer": a GP over pairs (training, evaluation context) fitted to every observed row of V
+  (`_transfer.py`) predicts the whole row of each untrained context; the pick is the largest
+  expected gain in coverage (Eq. 5's objective, `_gain.py`). First pick: the same rule under the
+  prior, i.e. the 1-median of the space (`prior_first_pick`).
+The pick is the argmax over untrained candidates (lowest index on ties); the picked context is
+trained and evaluated (one row of V), until the budget K is spent. `first` overrides the first
+pick's rule of any selector ("centre" or "prior").
 """
 
 from __future__ import annotations
@@ -22,14 +30,26 @@ from cnmhe.contextual._acquisition import (
     acquisition_performance,
     fit_alpha,
 )
+from cnmhe.contextual._gain import expected_gain, prior_first_pick
 from cnmhe.contextual._gp import GPConfig, gp_predict
 from cnmhe.contextual._space import ContextSpace
 from cnmhe.contextual._table import PerformanceTable
+from cnmhe.contextual._transfer import (
+    TRANSFER_MAX_CONTEXTS,
+    TransferConfig,
+    fit_transfer,
+    predict_rows,
+)
 
 AlphaMode = Literal["paper", "fitted"]
 ALPHA_MODES: tuple[str, ...] = ("paper", "fitted")
 Sense = Literal["loss", "performance"]
 SENSES: tuple[str, ...] = ("loss", "performance")
+Selector = Literal["paper", "fitted", "transfer"]
+SELECTORS: tuple[str, ...] = ("paper", "fitted", "transfer")
+DEFAULT_SELECTOR: Selector = "transfer"  # best in benchmarks/bench_selection.py
+FirstPick = Literal["centre", "prior"]
+FIRST_PICKS: tuple[str, ...] = ("centre", "prior")
 
 
 @dataclass(frozen=True)
@@ -43,7 +63,13 @@ class SelectionConfig:
         alpha: the fixed slope of "paper" mode (paper 1e-3), loss units per embedding unit.
         sense: "loss" if train_and_evaluate returns losses (lower is better), "performance" if
             it returns a performance J (higher is better, Eq. 7 as printed).
-        gp: the GP hyper-parameters.
+        gp: the GP hyper-parameters (paper and fitted selectors).
+        transfer: None for the paper's acquisition (Eq. 7); a TransferConfig selects by the
+            transfer model and the expected coverage gain (alpha_mode, alpha, beta and gp are
+            then unused).
+        first: the first pick's rule: "centre" (nearest the middle of the embedding box, the
+            paper's and MBTL's) or "prior" (the 1-median, the expected-gain rule under the
+            prior; see `prior_first_pick`).
     """
 
     beta: float = BETA_PAPER
@@ -51,6 +77,8 @@ class SelectionConfig:
     alpha: float = ALPHA_PAPER
     sense: Sense = "loss"
     gp: GPConfig = field(default_factory=GPConfig)
+    transfer: TransferConfig | None = None
+    first: FirstPick = "centre"
 
     def __post_init__(self):
         if self.alpha_mode not in ALPHA_MODES:
@@ -59,11 +87,45 @@ class SelectionConfig:
         if self.sense not in SENSES:
             raise ValueError(f"SelectionConfig.sense must be one of {SENSES}, got "
                              f"{self.sense!r}")
+        if self.first not in FIRST_PICKS:
+            raise ValueError(f"SelectionConfig.first must be one of {FIRST_PICKS}, got "
+                             f"{self.first!r}")
+        if self.transfer is not None and not isinstance(self.transfer, TransferConfig):
+            raise ValueError(f"SelectionConfig.transfer must be None or a TransferConfig, got "
+                             f"{type(self.transfer).__name__}")
         for name in ("beta", "alpha"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"SelectionConfig.{name} must be a finite number >= 0, got "
                                  f"{value!r}")
+
+    @property
+    def selector(self) -> Selector:
+        """"transfer" with a TransferConfig, else the alpha mode ("paper" or "fitted")."""
+        return "transfer" if self.transfer is not None else self.alpha_mode
+
+    @classmethod
+    def from_selector(cls, selector: str, *, beta: float = BETA_PAPER,
+                      first: FirstPick | None = None, sense: Sense = "loss"
+                      ) -> SelectionConfig:
+        """The configuration of a named selector (SELECTORS); `first` defaults to "centre" for
+        the paper's acquisition and to "prior" for the transfer selector."""
+        if selector not in SELECTORS:
+            raise ValueError(f"selector must be one of {', '.join(SELECTORS)}, got "
+                             f"{selector!r}")
+        if selector == "transfer":
+            return cls(beta=beta, sense=sense, transfer=TransferConfig(),
+                       first=first or "prior")
+        return cls(beta=beta, alpha_mode=selector, sense=sense, first=first or "centre")
+
+    def as_dict(self) -> dict:
+        """The options a bank's manifest records (JSON types)."""
+        d = {"selector": self.selector, "first": self.first, "sense": self.sense}
+        if self.transfer is None:
+            d |= {"beta": self.beta, "alpha_mode": self.alpha_mode, "alpha": self.alpha}
+        else:
+            d |= {"kappa": self.transfer.kappa}
+        return d
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,10 +137,13 @@ class SelectionTrace:
         names: (K,) their names.
         rows: (K, n) row of V returned for each picked context (as returned: losses, or
             performances when config.sense == "performance").
-        acquisition: (K, n) Eq. 7 over all contexts at each step; NaN at step 0 (centre pick)
-            and at already-trained contexts.
-        mu, sigma: (K, n) GP posterior over all contexts at each step; NaN at step 0.
-        alpha: (K,) gap slope used at each step; NaN at step 0.
+        acquisition: (K, n) Eq. 7 (transfer selector: the expected coverage gain, loss units)
+            over all contexts at each step; NaN at step 0 (first pick) and at already-trained
+            contexts.
+        mu, sigma: (K, n) GP posterior of each context's own-context value at each step (the
+            transfer model's prediction of V[c, c]); NaN at step 0.
+        alpha: (K,) gap slope used (transfer: fitted by the pair GP) at each step; NaN at
+            step 0.
         best: (K, n) Lhat (or Jhat) before each step's pick; +inf (-inf) at step 0.
         config: the SelectionConfig used.
     """
@@ -122,7 +187,7 @@ def select_contexts(space: ContextSpace, budget: int,
                     train_and_evaluate: Callable[[int], np.ndarray],
                     config: SelectionConfig = SelectionConfig(),
                     progress: Callable[[int, int, int], None] | None = None) -> SelectionTrace:
-    """Pick K contexts one at a time by the GP acquisition (Algorithm 1, outer loop).
+    """Pick K contexts one at a time (Algorithm 1, outer loop) by the configured selector.
 
     Args:
         space: the candidate contexts (n, embedded in [0, 1]^d).
@@ -137,17 +202,32 @@ def select_contexts(space: ContextSpace, budget: int,
     """
     n = space.n
     budget = _check_budget(budget, n)
-    sign = 1.0 if config.sense == "loss" else -1.0  # only to fit alpha on losses
+    if config.transfer is not None and n > TRANSFER_MAX_CONTEXTS:
+        raise ValueError(f"selector 'transfer' models every (model, context) pair and supports "
+                         f"at most {TRANSFER_MAX_CONTEXTS} contexts; this space has {n}. Use "
+                         "selector 'fitted' or a coarser grid")
+    sign = 1.0 if config.sense == "loss" else -1.0  # the transfer model and alpha see losses
     emb, dist = space.embedding, space.distances()
     nan = np.full(n, np.nan)
     order: list[int] = []
     rows: list[np.ndarray] = []
     record: dict[str, list] = {"acquisition": [], "mu": [], "sigma": [], "alpha": [], "best": []}
+    theta = None  # the transfer model's last hyper-parameters: the next fit starts there
     for step in range(budget):
         if step == 0:
-            pick = space.centre_index()
+            pick = space.centre_index() if config.first == "centre" else prior_first_pick(emb)
             acq, mu, sigma, alpha = nan, nan, nan, math.nan
             best = np.full(n, math.inf * sign)
+        elif config.transfer is not None:
+            losses = sign * np.stack(rows)
+            fit = fit_transfer(losses, order, emb, config.transfer, start=theta)
+            theta = fit.log_theta
+            pred_mu, pred_sigma = predict_rows(fit, np.arange(n), emb)
+            acq = expected_gain(pred_mu, pred_sigma, losses.min(axis=0), config.transfer.kappa)
+            mu, sigma = sign * np.diag(pred_mu), np.diag(pred_sigma)
+            alpha, best = fit.alpha, sign * losses.min(axis=0)
+            acq[order] = np.nan
+            pick = int(np.nanargmax(acq))
         else:
             table = np.stack(rows)
             own = table[np.arange(step), order]
