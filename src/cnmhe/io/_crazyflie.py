@@ -119,7 +119,7 @@ def import_crazyflie(
               *(MOTOR if thrust_source == "motors" else (CMD_THRUST,))]
     streams, issues = [], []
     for p in paths:
-        frame = read_table(p)
+        frame = read_table(p, config)
         tcol = next((c for c in ("timestamp", "Timestamp") if c in frame.columns), None)
         if tcol is None:
             issues += missing_issues(frame.columns, ["timestamp"], p.name, "the tick in ms")

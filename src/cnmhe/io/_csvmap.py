@@ -105,7 +105,7 @@ def import_csv(path: str | os.PathLike, mapping: CsvMapping | dict, meta: LogMet
     m = mapping if isinstance(mapping, CsvMapping) else CsvMapping.model_validate(mapping)
     path = Path(path)
     source = path.name
-    frame = read_table(path)
+    frame = read_table(path, config)
     needed = [s.column for s in m.columns.values()] + (m.quaternion or []) + (m.euler or [])
     raise_for_issues(missing_issues(frame.columns, needed, source, "named in the mapping"))
 

@@ -16,17 +16,18 @@ import pandas as pd
 
 from cnmhe.io import _schema as S
 from cnmhe.io._frames import align_hemisphere, interp_linear
-from cnmhe.io._logfile import read_csv_exact
+from cnmhe.io._limits import read_csv_limited
 from cnmhe.io._meta import LogMeta
 from cnmhe.io._validate import LogIssue, ValidationConfig, check_columns, raise_for_issues
 
 
-def read_table(path: str | os.PathLike) -> pd.DataFrame:
-    """A foreign CSV as read (floats at full precision, column names stripped of spaces)."""
+def read_table(path: str | os.PathLike, config: ValidationConfig | None = None) -> pd.DataFrame:
+    """A foreign CSV as read (floats at full precision, column names stripped of spaces),
+    within `config`'s size limits (checked before it is parsed)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no log file at {str(path)!r}")
-    frame = read_csv_exact(path, skipinitialspace=True)
+    frame = read_csv_limited(path, config, skipinitialspace=True)
     frame.columns = [str(c).strip() for c in frame.columns]
     return frame
 

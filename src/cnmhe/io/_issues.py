@@ -69,6 +69,13 @@ class ValidationConfig:
         min_airborne_rows: fewer airborne rows than this skip the thrust check.
         rate_range_hz: plausible (low, high) sample rate; a median step outside it means a
             wrong time unit (milliseconds read as seconds, or the reverse).
+        max_rows: a log with more rows is refused before it is read (a Parquet file's row
+            count comes from its footer, a CSV's from counting its lines); the default, about
+            3 h at 100 Hz, takes about 1.4 GB of memory to read. CLI: --max-log-rows.
+        max_mb: a log file larger than this (MB = 10^6 bytes) is refused before it is read.
+            CLI: --max-log-mb.
+        max_meta_mb: metadata (a sidecar, or a Parquet file's footer) larger than this is
+            refused before it is parsed; a log's metadata is normally a few kB.
     """
 
     gap_factor: float = 5.0
@@ -83,10 +90,18 @@ class ValidationConfig:
     ground_z: float | None = None
     min_airborne_rows: int = 10
     rate_range_hz: tuple[float, float] = (1.0, 10_000.0)
+    max_rows: int = 1_000_000
+    max_mb: float = 512.0
+    max_meta_mb: float = 16.0
 
     def __post_init__(self):
+        if isinstance(self.max_rows, bool) or not isinstance(self.max_rows, int) or \
+                self.max_rows < 1:
+            raise ValueError(f"ValidationConfig.max_rows must be a positive integer, "
+                             f"got {self.max_rows!r}")
         for name in ("gap_factor", "max_gap_s", "quat_tol", "rot_tol", "position_limit_m",
-                     "angle_limit_rad", "rate_limit_rad_s", "airborne_height_m"):
+                     "angle_limit_rad", "rate_limit_rad_s", "airborne_height_m", "max_mb",
+                     "max_meta_mb"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ValidationConfig.{name} must be a positive number, "

@@ -19,6 +19,7 @@ import pyarrow.parquet as pq
 
 from cnmhe.io import _schema as S
 from cnmhe.io._atomic import atomic_paths
+from cnmhe.io._limits import Progress, check_meta_size, read_csv_limited, read_parquet_limited
 from cnmhe.io._meta import LogMeta
 from cnmhe.io._validate import (
     LogIssue,
@@ -33,13 +34,6 @@ META_KEY = b"cnmhe.meta"
 SIDECAR_SUFFIX = ".meta.json"
 _CSV = (".csv",)
 _PARQUET = (".parquet", ".pq")
-
-
-def read_csv_exact(path: str | os.PathLike, **kw) -> pd.DataFrame:
-    """pd.read_csv that parses every float exactly (pandas < 3 needs float_precision for it)."""
-    if int(pd.__version__.split(".")[0]) < 3:
-        kw.setdefault("float_precision", "round_trip")
-    return pd.read_csv(path, **kw)
 
 
 def sidecar_path(path: str | os.PathLike) -> Path:
@@ -96,12 +90,14 @@ def write_log(log: S.FlightLog, path: str | os.PathLike,
     return path
 
 
-def _read_meta(path: Path, embedded: bytes | None) -> LogMeta:
+def _read_meta(path: Path, embedded: bytes | None, cfg: ValidationConfig) -> LogMeta:
     sidecar = sidecar_path(path)
     try:
         if embedded is not None:
+            check_meta_size(path, len(embedded), f"the Parquet key {META_KEY.decode()!r}", cfg)
             raw = json.loads(embedded.decode("utf-8"))
         elif sidecar.is_file():
+            check_meta_size(path, sidecar.stat().st_size, f"the sidecar {sidecar.name!r}", cfg)
             raw = json.loads(sidecar.read_text(encoding="utf-8"))
         else:
             where = "a Parquet 'cnmhe.meta' key or " if _format(path) == "parquet" else ""
@@ -109,7 +105,13 @@ def _read_meta(path: Path, embedded: bytes | None) -> LogMeta:
                              "next to the log; write it (mass, inertia, context; see "
                              "docs/flight_logs.md)")
         return LogMeta.from_dict(raw)
-    except (ValueError, json.JSONDecodeError) as err:
+    except LogValidationError:
+        raise
+    except RecursionError as err:
+        issue = LogIssue("metadata", "error", f"{path}: metadata: JSON nested too deeply to "
+                         "be metadata. Fix: write it as in docs/flight_logs.md")
+        raise LogValidationError([issue]) from err
+    except ValueError as err:  # JSONDecodeError and UnicodeDecodeError among them
         issue = LogIssue("metadata", "error", f"{path}: metadata: {err}")
         raise LogValidationError([issue]) from err
 
@@ -139,34 +141,58 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
     return num.astype(bool) if name == S.VALID else num
 
 
-def read_log(path: str | os.PathLike, config: ValidationConfig | None = None) -> S.FlightLog:
+def _columns(frame: pd.DataFrame, source: str, issues: list[LogIssue]) -> dict:
+    cols = {}
+    for c in frame.columns:
+        try:
+            cols[c] = (_column(c, frame[c], source, issues) if c in S.KNOWN
+                       else frame[c].to_numpy())
+        except (TypeError, ValueError) as exc:  # nested lists, mixed objects, ...
+            issues.append(LogIssue("not_numeric", "error", f"{source}: column '{c}': "
+                                   f"{frame[c].dtype} values that are not numbers ({exc}). "
+                                   "Fix: store plain numbers", c))
+            cols[c] = np.full(len(frame), np.nan)
+    return cols
+
+
+def read_log(path: str | os.PathLike, config: ValidationConfig | None = None,
+             progress: Progress | None = None) -> S.FlightLog:
     """Read and validate one flight written by `write_log` (or by hand in the same schema).
+
+    The file's size, row count and metadata size are checked against `config`'s max_mb,
+    max_rows and max_meta_mb before the table is read.
+
+    Args:
+        path: a .csv (with its .meta.json sidecar) or .parquet file.
+        config: validation thresholds and size limits (ValidationConfig() by default).
+        progress: called as progress(message, rows read, rows in total) while reading.
 
     Raises:
         FileNotFoundError: no such file.
-        LogValidationError: every problem found (columns, rows, units, metadata), at once.
+        LogValidationError: every problem found (columns, rows, units, metadata), at once;
+            or the one limit the file exceeds, or why it cannot be parsed.
     Warnings:
         LogValidationWarning for fixable problems (small gaps, ignored columns).
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no flight log at {str(path)!r}")
+    cfg = config or ValidationConfig()
     fmt = _format(path)
     if fmt == "csv":
-        frame = read_csv_exact(path, dtype={S.CONTEXT: str},
-                            keep_default_na=False, na_values=["nan", "NaN", ""])
+        frame = read_csv_limited(path, cfg, progress, dtype={S.CONTEXT: str},
+                                 keep_default_na=False, na_values=["nan", "NaN", ""])
         embedded = None
     else:
-        table = pq.read_table(path)
-        embedded = (table.schema.metadata or {}).get(META_KEY)
-        frame = table.to_pandas()
-    meta = _read_meta(path, embedded)
+        frame, embedded = read_parquet_limited(path, cfg, progress, META_KEY)
+    meta = _read_meta(path, embedded, cfg)
     issues: list[LogIssue] = []
-    cols = {c: (_column(c, frame[c], str(path), issues) if c in S.KNOWN
-                else frame[c].to_numpy()) for c in frame.columns}
-    # A text cell is also NaN to the later checks: report it once, as text.
+    cols = _columns(frame, str(path), issues)
+    # A text cell is also NaN to the later checks: report it once, as text (and a column
+    # that is not numbers at all once, as a whole).
     seen = {(i.column, i.row) for i in issues}
-    issues += [i for i in check_columns(cols, meta, str(path), config)
-               if (i.column, i.row) not in seen]
+    whole = {i.column for i in issues if i.row is None}
+    issues += [i for i in check_columns(cols, meta, str(path), cfg)
+               if (i.column, i.row) not in seen and i.column not in whole]
     raise_for_issues(issues)
     return S.FlightLog.from_columns(cols, meta)

@@ -31,6 +31,7 @@ from cnmhe.dynamics import GRAVITY
 from cnmhe.io import _schema as S
 from cnmhe.io._frames import frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu
 from cnmhe.io._importers import align, finish, put
+from cnmhe.io._limits import check_file_size, refuse
 from cnmhe.io._meta import LogMeta, ThrustMap
 from cnmhe.io._validate import LogIssue, ValidationConfig, raise_for_issues
 
@@ -98,7 +99,12 @@ def import_ulog(path: str | os.PathLike, meta: LogMeta, *, thrust: ThrustSource 
     if not path.is_file():
         raise FileNotFoundError(f"no ULog file at {str(path)!r}")
     source = path.name
-    ulog = ULog(str(path), list(_FIELDS) + ["hover_thrust_estimate"])
+    check_file_size(path, config)  # pyulog reads the whole file into memory
+    try:
+        ulog = ULog(str(path), list(_FIELDS) + ["hover_thrust_estimate"])
+    except Exception as exc:  # pyulog's ULogException, struct errors of a cut-short file
+        raise refuse(path, "unreadable", f"not a readable ULog file ({exc})", "give the .ulg "
+                     "file as PX4 wrote it (not cut short)") from exc
     topics = {d.name: d for d in ulog.data_list if d.multi_id == 0}
     tmap = thrust_map or meta.thrust_map
     if thrust == "auto":

@@ -5,7 +5,7 @@ offending row (0-based data row) and the fix. Errors raise one `LogValidationErr
 whole list; fixable things (small gaps, ignored columns) become `LogValidationWarning`s.
 Checks: missing columns; time order, duplicates, gaps and unit; NaN / inf; quaternion norm and
 rotation matrices; implausible units (mm, degrees, deg/s, motor commands); the context being
-constant; thrust against the mass.
+constant; thrust against the mass; at least 2 rows marked valid.
 """
 
 from __future__ import annotations
@@ -60,6 +60,11 @@ def check_columns(cols: Mapping[str, np.ndarray], meta: LogMeta | None, source: 
                 "give every column one value per row")
         return rep.issues
     valid = np.asarray(cols[S.VALID], bool) if S.VALID in cols else None
+    if valid is not None and len(valid) >= 2 and valid.sum() < 2:
+        what = ("no valid row: every row has valid = 0" if not valid.any() else
+                "only 1 valid row; a log needs at least 2")
+        rep.add("no_valid_rows", "error", what, "set valid = 1 on the rows that hold data, or "
+                "leave this file out", column=S.VALID)
     if t is not None:
         _check_time(t, cfg, rep)
     _check_finite(cols, valid, rep)
