@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from cnmhe.cli._app import _fail, _progress, app, console, err_console
+from cnmhe.cli._app import _fail, _progress, _warn, app, console, err_console
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
 
@@ -58,7 +58,9 @@ def fly(
     layout: str = typer.Option("x", help="rotor layout: x (Crazyflie) or plus (the paper's "
                                          "printed allocation matrix)"),
     loss: float = typer.Option(0.0, help="radio packet-loss probability per 50 Hz packet"),
-    latency: float = typer.Option(0.02, help="radio latency each way, s"),
+    latency: float = typer.Option(0.02, help="radio latency each way, s (whole 20 ms frames, "
+                                             "at most 1.28 s; beyond 0.1 s the flight is "
+                                             "flagged)"),
     out: Path = typer.Option(None, help="output folder (default runs/fly-...)"),
     force: bool = FORCE,
 ):
@@ -284,4 +286,6 @@ def _print_metrics(metrics: dict, out: Path) -> None:
         if metrics.get("force_rmse") is not None:
             line += f", force RMSE {1e3 * metrics['force_rmse']:.2f} mN"
         console.print(line)
+    for w in metrics.get("warnings", []):  # a latency beyond the design one, for example
+        _warn(w)
     console.print(f"wrote {out}/metrics.json, flight.parquet, path3d.png, ape.png")

@@ -12,7 +12,7 @@ import jax
 from cnmhe.experiments._methods import Method
 from cnmhe.experiments._metrics import flight_metrics
 from cnmhe.io._records import write_record
-from cnmhe.sim import LoopConfig, Scenario, sim_key, sim_keys, simulate
+from cnmhe.sim import LoopConfig, Scenario, latency_warning, sim_key, sim_keys, simulate
 from cnmhe.world import CONTEXTS
 
 
@@ -26,14 +26,26 @@ def loop_config(method: Method, **kw) -> LoopConfig:
     return LoopConfig.default(disturbance_aware=method.disturbance_aware, **kw)
 
 
+def link_metrics(cfg: LoopConfig) -> dict:
+    """What metrics.json records about the radio link: the latencies in frames and whether
+    they are beyond the design latency, with the warning (see `cnmhe.sim.latency_warning`)."""
+    warning = latency_warning(cfg)
+    return {"uplink_latency_frames": int(cfg.uplink.latency_frames),
+            "downlink_latency_frames": int(cfg.downlink.latency_frames),
+            "latency_beyond_design": warning is not None,
+            "warnings": [warning] if warning else []}
+
+
 def fly(method: Method, sc: Scenario, seed: int = 0, cfg: LoopConfig | None = None,
         progress=None) -> FlightResult:
-    """One flight; compiled once per (method structure, fan count) and reused."""
+    """One flight; compiled once per (method structure, fan count) and reused: latency (up to
+    the link's cap) and packet loss are data, so any value of either reuses the compile.
+    The metrics carry `link_metrics` (a flight beyond the design latency is flagged)."""
     cfg = cfg or loop_config(method)
     rec = simulate(cfg, method.estimator, sc, sim_key(seed), progress=progress)
     names = [c.name for c in CONTEXTS]
-    return FlightResult(rec, flight_metrics(rec, has_estimate=method.has_estimate,
-                                            context_names=names))
+    metrics = flight_metrics(rec, has_estimate=method.has_estimate, context_names=names)
+    return FlightResult(rec, {**metrics, **link_metrics(cfg)})
 
 
 def fly_batch(method: Method, sc: Scenario, seeds, cfg: LoopConfig | None = None,
@@ -46,8 +58,8 @@ def fly_batch(method: Method, sc: Scenario, seeds, cfg: LoopConfig | None = None
     out = []
     for i in range(len(seeds)):
         r = jax.tree.map(lambda x, i=i: x[i], rec)
-        out.append(FlightResult(r, flight_metrics(r, has_estimate=method.has_estimate,
-                                                  context_names=names)))
+        m = flight_metrics(r, has_estimate=method.has_estimate, context_names=names)
+        out.append(FlightResult(r, {**m, **link_metrics(cfg)}))
     return out
 
 

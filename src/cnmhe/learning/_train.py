@@ -112,7 +112,7 @@ class TrainResult:
 def _learner(cfg: TrainConfig, mhe_cfg, wm, net, opt_state, loop: LoopConfig):
     params, static = eqx.partition(net, eqx.is_array)
     return LearningNeuroMHE(mhe_cfg, wm, params, static, opt_state, optimiser(cfg), cfg.loss,
-                            delay=loop.downlink.latency_frames)
+                            delay=int(loop.downlink.latency_frames))
 
 
 def train_contexts(contexts: list[str], cfg: TrainConfig | None = None, *,

@@ -1,8 +1,14 @@
 """The simulated world's side of the loop: plant, sensors, radio link, scenarios and rollouts."""
 
 from cnmhe.sim._closed_loop import LoopCarry, init_carry, make_rollout, rollout, run_frames
-from cnmhe.sim._link import LinkConfig, LinkQueue, link_init, link_step
-from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
+from cnmhe.sim._link import MAX_LATENCY_FRAMES, LinkConfig, LinkQueue, link_init, link_step
+from cnmhe.sim._loop_types import (
+    DESIGN_LATENCY_S,
+    FlightRecord,
+    LoopConfig,
+    Scenario,
+    latency_warning,
+)
 from cnmhe.sim._plant import (
     PlantOutput,
     PlantState,
@@ -31,10 +37,11 @@ from cnmhe.sim._sensors import (
 from cnmhe.sim._simulate import PRNG_IMPL, sim_key, sim_keys, simulate, stack_estimators
 
 __all__ = [
-    "FRAME_DT", "PRNG_IMPL", "FlightRecord", "LinkConfig", "LinkQueue", "LoopCarry", "LoopConfig",
-    "PlantOutput", "PlantState", "Scenario", "SensorBuffer", "SensorConfig", "SensorReadings",
-    "environment_scenario", "hover_state", "hub_positions_w", "init_carry", "link_init",
-    "link_step", "make_rollout", "n_frames_for", "pad_field", "plant_derivative", "plant_output",
-    "plant_step", "rollout", "run_frames", "scenario", "sensors_init", "sensors_step", "sim_key",
-    "sim_keys", "simulate", "stack_estimators", "stack_scenarios", "training_scenario",
+    "DESIGN_LATENCY_S", "FRAME_DT", "FlightRecord", "LinkConfig", "LinkQueue", "LoopCarry",
+    "LoopConfig", "MAX_LATENCY_FRAMES", "PRNG_IMPL", "PlantOutput", "PlantState", "Scenario",
+    "SensorBuffer", "SensorConfig", "SensorReadings", "environment_scenario", "hover_state",
+    "hub_positions_w", "init_carry", "latency_warning", "link_init", "link_step", "make_rollout",
+    "n_frames_for", "pad_field", "plant_derivative", "plant_output", "plant_step", "rollout",
+    "run_frames", "scenario", "sensors_init", "sensors_step", "sim_key", "sim_keys", "simulate",
+    "stack_estimators", "stack_scenarios", "training_scenario",
 ]

@@ -6,7 +6,11 @@ draw of the caller). When the packet due in a frame was lost, the receiver keeps
 received and reports `received=False`. In the first latency_frames frames nothing has arrived yet:
 the receiver holds the packet given to `link_init` with `received=False`.
 
-The in-flight packets live in a fixed-shape ring buffer (one slot per frame of latency), so any
+Latency and loss are data, not structure: both are array leaves of `LinkConfig`, so flights of
+any latency up to the cap and any loss share one compiled loop. The in-flight packets live in a
+ring buffer of a static size, max_latency_frames + 1 slots (default cap MAX_LATENCY_FRAMES = 64
+frames, 1.28 s at 50 Hz; a larger cap is a new static structure, one more compile). Frame k
+writes its packet into slot k mod (cap + 1) and reads slot (k - latency) mod (cap + 1), so any
 pytree of arrays can travel and the step stays jit and vmap friendly. Use one link per direction
 (uplink: estimates and setpoints; downlink: measurements).
 """
@@ -24,27 +28,55 @@ from cnmhe._types import Array, Bool, Float, Int
 
 Packet = Any  # a pytree of arrays with fixed shapes
 
+# The ring buffer's default capacity: 64 frames = 1.28 s at 50 Hz, beyond any radio link a
+# closed loop can fly with (the issue's worst case was a 1 s latency).
+MAX_LATENCY_FRAMES = 64
+
 
 def _as_float(x) -> Array:
     return jnp.asarray(x, dtype=float)
+
+
+def _as_frames(n) -> Array:
+    """A whole number of frames as an int32 array; a float, bool or non-scalar is refused here,
+    before the conversion would hide it (traced values pass: they are checked by their type)."""
+    if isinstance(n, jax.core.Tracer):
+        return n.astype(jnp.int32)
+    a = np.asarray(n)
+    if isinstance(n, bool) or a.shape != () or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"LinkConfig.latency_frames must be an int >= 0, got {n!r}")
+    return jnp.asarray(a, dtype=jnp.int32)
 
 
 class LinkConfig(eqx.Module):
     """Latency (whole 50 Hz frames) and loss probability of one direction of the link.
 
     Attributes:
-        latency_frames: static int >= 0, frames between sending and receiving a packet.
+        latency_frames: () int32 in [0, max_latency_frames], frames between sending and
+            receiving a packet (an array leaf: a new latency reuses the compiled loop).
         loss_prob: () probability in [0, 1) that a packet is lost (an array leaf, so flights in a
             batch can differ).
+        max_latency_frames: static int >= 0, the largest latency the ring buffer holds.
     """
 
-    latency_frames: int = eqx.field(static=True, default=1)
+    latency_frames: Int[Array, ""] = eqx.field(converter=_as_frames, default=1)
     loss_prob: Float[Array, ""] = eqx.field(converter=_as_float, default=0.0)
+    max_latency_frames: int = eqx.field(static=True, default=MAX_LATENCY_FRAMES)
 
     def __check_init__(self):
-        n = self.latency_frames
-        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
-            raise ValueError(f"LinkConfig.latency_frames must be an int >= 0, got {n!r}")
+        cap = self.max_latency_frames
+        if isinstance(cap, bool) or not isinstance(cap, int | np.integer) or cap < 0:
+            raise ValueError(f"LinkConfig.max_latency_frames must be an int >= 0, got {cap!r}")
+        if not isinstance(self.latency_frames, jax.core.Tracer):
+            n = int(self.latency_frames)
+            if n < 0:
+                raise ValueError(f"LinkConfig.latency_frames must be an int >= 0, got {n}")
+            if n > cap:
+                raise ValueError(
+                    f"LinkConfig.latency_frames = {n} ({0.02 * n:.2f} s at 50 Hz) is beyond "
+                    f"max_latency_frames = {cap} ({0.02 * cap:.2f} s), the size of the link's "
+                    "ring buffer; pass a larger max_latency_frames (a new size compiles the "
+                    "loop once more)")
         if not isinstance(self.loss_prob, jax.core.Tracer):
             p = np.asarray(self.loss_prob)
             if p.shape != () or not np.isfinite(p) or not 0.0 <= p < 1.0:
@@ -52,8 +84,8 @@ class LinkConfig(eqx.Module):
                                  f"got {p.tolist()!r}")
 
     @classmethod
-    def from_seconds(cls, latency_s: float, loss_prob: float = 0.0,
-                     frame_dt: float = 0.02) -> LinkConfig:
+    def from_seconds(cls, latency_s: float, loss_prob: float = 0.0, frame_dt: float = 0.02,
+                     max_latency_frames: int = MAX_LATENCY_FRAMES) -> LinkConfig:
         """Link with a latency given in seconds, rounded to the nearest whole frame.
 
         The link runs on the frame clock, so latency is quantised: latency_frames =
@@ -67,21 +99,23 @@ class LinkConfig(eqx.Module):
                              f"got {latency_s!r}")
         # The small epsilon keeps 0.03 / 0.02 = 1.4999999999999998 rounding up to 2, as written.
         frames = int(np.floor(latency_s / frame_dt + 0.5 + 1e-9))
-        return cls(latency_frames=frames, loss_prob=loss_prob)
+        return cls(latency_frames=frames, loss_prob=loss_prob,
+                   max_latency_frames=max_latency_frames)
 
 
 class LinkQueue(NamedTuple):
     """State of one link direction.
 
     Attributes:
-        packets: the in-flight packets, each leaf with a leading axis of latency_frames.
-        sent_ok: (latency_frames,) False where the packet in that slot was lost at sending.
-        head: () int, slot of the oldest packet (the one due in the next frame).
+        packets: the ring buffer, each leaf with a leading axis of max_latency_frames + 1 slots.
+        sent_ok: (slots,) False where the packet in that slot was lost at sending, or where
+            nothing has been sent yet.
+        head: () int32, the slot the next packet is written to (frames sent mod slots).
         last: the last packet the receiver got (what it holds when one is lost).
     """
 
     packets: Packet
-    sent_ok: Bool[Array, " latency_frames"]
+    sent_ok: Bool[Array, " slots"]
     head: Int[Array, ""]
     last: Packet
 
@@ -90,7 +124,7 @@ def link_init(cfg: LinkConfig, packet: Packet) -> LinkQueue:
     """Empty link: nothing in flight yet; `packet` is the receiver's initial hold value and the
     template (shapes, dtypes) of every packet that will travel."""
     packet = jax.tree.map(jnp.asarray, packet)
-    n = cfg.latency_frames
+    n = cfg.max_latency_frames + 1
     packets = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), packet)
     # Slots start as "lost", so the first latency_frames frames report received=False.
     return LinkQueue(packets, jnp.zeros(n, dtype=bool), jnp.asarray(0, dtype=jnp.int32), packet)
@@ -115,17 +149,15 @@ def link_step(
     """
     packet_in = jax.tree.map(jnp.asarray, packet_in)
     ok_now = jnp.asarray(u_loss) >= cfg.loss_prob
-    n = cfg.latency_frames
-    if n == 0:
-        due, received = packet_in, ok_now
-        packets, sent_ok, head = queue.packets, queue.sent_ok, queue.head
-    else:
-        h = queue.head
-        due = jax.tree.map(lambda b: b[h], queue.packets)
-        received = queue.sent_ok[h]
-        # The slot just read is the one the new packet takes: it is due again in n frames.
-        packets = jax.tree.map(lambda b, x: b.at[h].set(x), queue.packets, packet_in)
-        sent_ok = queue.sent_ok.at[h].set(ok_now)
-        head = jnp.remainder(h + 1, n).astype(queue.head.dtype)
+    n = cfg.max_latency_frames + 1
+    w = queue.head
+    # Write first, then read latency_frames slots back: latency 0 reads the packet just sent.
+    # Before latency_frames frames have passed, the slot read was never written (still False).
+    packets = jax.tree.map(lambda b, x: b.at[w].set(x), queue.packets, packet_in)
+    sent_ok = queue.sent_ok.at[w].set(ok_now)
+    r = jnp.remainder(w - cfg.latency_frames, n)
+    due = jax.tree.map(lambda b: b[r], packets)
+    received = sent_ok[r]
+    head = jnp.remainder(w + 1, n).astype(queue.head.dtype)
     out = jax.tree.map(lambda d, last: jnp.where(received, d, last), due, queue.last)
     return LinkQueue(packets, sent_ok, head, out), out, received

@@ -77,6 +77,34 @@ class LoopConfig(eqx.Module):
         )
 
 
+# The latency, each way, up to which the loop flies as designed. The learned estimators are
+# trained with one frame (20 ms) each way, the Crazyflie radio's usual figure. At 0.1 s each way
+# (five frames) the round trip, 0.2 s, is the MHE's whole 10-frame horizon, so the estimate the
+# vehicle applies describes wind older than anything in the estimator's window; it is also a
+# 30 degree phase lag at the position loop's natural frequency sqrt(7) rad/s; and the vehicle
+# follows setpoints 0.1 s old while its APE is measured against the current one. Beyond it a
+# flight is flagged, not refused: it still flies, but it measures the link, not the estimator.
+DESIGN_LATENCY_S = 0.1
+
+
+def latency_warning(cfg: LoopConfig) -> str | None:
+    """A warning when either link's latency is beyond DESIGN_LATENCY_S (None otherwise).
+
+    Args:
+        cfg: the loop configuration (concrete latencies, outside compiled code).
+    """
+    lat = {name: int(getattr(cfg, name).latency_frames) * cfg.frame_dt
+           for name in ("uplink", "downlink")}
+    over = {k: v for k, v in lat.items() if v > DESIGN_LATENCY_S + 1e-12}
+    if not over:
+        return None
+    said = ", ".join(f"{k} {v:.2f} s" for k, v in over.items())
+    return (f"radio latency {said} is beyond the {DESIGN_LATENCY_S:.1f} s each way the "
+            "estimators and the controller were designed for (trained with "
+            f"{cfg.frame_dt:.2f} s): the tracking error of this flight measures the link, not "
+            "the estimator")
+
+
 class Scenario(NamedTuple):
     """What differs between the flights of a batch (every leaf gets a leading batch axis).
 
