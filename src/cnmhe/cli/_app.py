@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Contextual NeuroMHE: wind estimation and control for quadrotors.")
@@ -12,12 +13,13 @@ err_console = Console(stderr=True)  # errors, warnings and progress: stdout keep
 
 
 def _fail(msg: str) -> None:
-    err_console.print(f"[bold red]error:[/] {msg}")
+    # soft_wrap: a path in the message stays on one line (copyable); escape: "[...]" is text
+    err_console.print(f"[bold red]error:[/] {escape(msg)}", soft_wrap=True)
     raise typer.Exit(2)
 
 
 def _warn(msg: str) -> None:
-    err_console.print(f"[yellow]warning:[/] {msg}")
+    err_console.print(f"[yellow]warning:[/] {escape(msg)}", soft_wrap=True)
 
 
 def _progress():

@@ -253,9 +253,24 @@ def _publish(staging: Path, final: Path) -> None:
 
 
 def _prune(ckdir: Path, keep: Path) -> None:
+    """Remove older episodes and the staging folders that killed runs left behind."""
     for old in ckdir.glob(f"{CHECKPOINT_PREFIX}*"):
         if old != keep and old.is_dir():
             shutil.rmtree(old, ignore_errors=True)
+    for staging in ckdir.glob(".staging-*"):
+        pid = staging.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not _process_alive(int(pid)):
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def latest_checkpoint(ckdir: Path) -> Path | None:

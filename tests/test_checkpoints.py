@@ -1,0 +1,159 @@
+"""Training checkpoints are one unit: a kill at any moment of a checkpoint write leaves either
+the previous episode's checkpoint or the new one, with the network and the optimiser state of
+the same episode; a damaged checkpoint and a changed option are said in words; --resume may
+extend the episode cap."""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import cnmhe.learning._train as T
+from cnmhe.cli import app
+from cnmhe.estimation._mhe import MHEConfig
+from cnmhe.estimation._weights import WeightMap
+from cnmhe.learning._nets import build_net
+from cnmhe.world import context_by_name
+
+CONTEXTS = ["no_wind", "headwind_high"]
+
+# Builds the state of episode e: every leaf of each network and of each optimiser state equals
+# e (so a mixed pair is visible), and writes checkpoints for episodes 1 .. upto.
+STATE = textwrap.dedent("""
+    import os, sys
+    import equinox as eqx, jax, jax.numpy as jnp
+    import cnmhe.learning._train as T
+    from cnmhe.estimation._mhe import MHEConfig
+    from cnmhe.estimation._weights import WeightMap
+    from cnmhe.learning._nets import build_net
+    from cnmhe.world import context_by_name
+
+    cfg = T.TrainConfig(max_episodes=5, samples=1)
+    wm, mhe = WeightMap(horizon=cfg.horizon), MHEConfig(horizon=cfg.horizon)
+    ctxs = [context_by_name(c) for c in {contexts!r}]
+    opt = T.optimiser(cfg)
+
+    def fill(tree, e):
+        return jax.tree.map(lambda x: jnp.full_like(x, e) if eqx.is_array(x) else x, tree)
+
+    def state(e):
+        nets = [fill(build_net(cfg.net, jax.random.key(0), wm, mhe.dt), e) for _ in ctxs]
+        opts = [fill(opt.init(eqx.filter(n, eqx.is_array)), e) for n in nets]
+        curves = [[{{"episode": k + 1, "mean_loss": 1.0 / (k + 1)}} for k in range(e)]
+                  for _ in ctxs]
+        return nets, opts, curves, [None] * len(ctxs)
+
+    def save(e):
+        T._save_checkpoint(__import__("pathlib").Path({ckdir!r}), ctxs, cfg, *state(e))
+""")
+
+
+def _run(tmp_path, body: str) -> int:
+    ckdir = str(tmp_path / "ck")
+    code = STATE.format(contexts=CONTEXTS, ckdir=ckdir) + textwrap.dedent(body)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode
+
+
+def _load(tmp_path, cfg=None):
+    cfg = cfg or T.TrainConfig(max_episodes=5, samples=1)
+    wm, mhe = WeightMap(horizon=cfg.horizon), MHEConfig(horizon=cfg.horizon)
+    ctxs = [context_by_name(c) for c in CONTEXTS]
+    like = [T.optimiser(cfg).init(eqx.filter(build_net(cfg.net, jax.random.key(0), wm, mhe.dt),
+                                             eqx.is_array)) for _ in ctxs]
+    return T._load_checkpoint(tmp_path / "ck", ctxs, cfg, wm, mhe, like)
+
+
+def _episode_of(tmp_path) -> int:
+    """The episode of the resumed state, after checking that every part agrees on it."""
+    nets, opts, curves, _ = _load(tmp_path)
+    seen = set()
+    for net, opt, curve in zip(nets, opts, curves, strict=True):
+        for leaf in jax.tree.leaves(eqx.filter(net, eqx.is_array)) + jax.tree.leaves(opt):
+            seen.update(np.unique(np.asarray(leaf)).tolist())
+        seen.add(len(curve))
+    assert len(seen) == 1, f"a resumed checkpoint mixes episodes {sorted(seen)}"
+    return int(seen.pop())
+
+
+KILLS = {
+    # while the staging folder is half written: after the first model file
+    "mid-write": """
+        save(1)
+        real = T.save_model
+        n = [0]
+        def dying(*a, **k):
+            n[0] += 1
+            if n[0] == 2:
+                os._exit(9)
+            return real(*a, **k)
+        T.save_model = dying
+        save(2)
+    """,
+    # everything written, the rename not yet done
+    "before-rename": """
+        save(1)
+        T._publish = lambda staging, final: os._exit(9)
+        save(2)
+    """,
+    # renamed, the previous episode not yet removed
+    "after-rename": """
+        save(1)
+        T._prune = lambda ckdir, keep: os._exit(9)
+        save(2)
+    """,
+}
+
+
+@pytest.mark.parametrize("moment,expected", [("mid-write", 1), ("before-rename", 1),
+                                             ("after-rename", 2)])
+def test_a_kill_during_a_checkpoint_write_resumes_consistently(tmp_path, moment, expected):
+    assert _run(tmp_path, KILLS[moment]) == 9
+    assert _episode_of(tmp_path) == expected
+    # and the next checkpoint write cleans up what the killed one left
+    assert _run(tmp_path, "save(3)") == 0
+    assert _episode_of(tmp_path) == 3
+    assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == ["episode-0003"]
+
+
+def test_resume_accepts_another_episode_cap_but_not_other_options(tmp_path):
+    assert _run(tmp_path, "save(2)") == 0
+    nets, _, curves, _ = _load(tmp_path, T.TrainConfig(max_episodes=9, samples=1))
+    assert len(curves[0]) == 2
+    with pytest.raises(ValueError, match=r"\(lr differ\).*only --episodes may change"):
+        _load(tmp_path, T.TrainConfig(max_episodes=5, samples=1, lr=1e-3))
+
+
+def test_a_damaged_checkpoint_is_named_not_a_traceback(tmp_path):
+    out = tmp_path / "bank"
+    ep = out / "checkpoints" / "no_wind" / "episode-0001"
+    ep.mkdir(parents=True)
+    (ep / "progress.json").write_text('{"contexts": ["no_wi')  # cut short
+    r = CliRunner().invoke(app, ["train", "--context", "no_wind", "--resume", "--samples", "1",
+                                 "--out", str(out)])
+    assert r.exit_code == 2, r.output
+    assert "is damaged" in r.stderr and "progress.json" in r.stderr
+    assert "Traceback" not in r.output and "JSONDecodeError" not in r.output
+
+
+def test_a_checkpoint_of_other_contexts_is_named(tmp_path):
+    assert _run(tmp_path, "save(1)") == 0
+    state = json.loads((tmp_path / "ck" / "episode-0001" / "progress.json").read_text())
+    assert state["contexts"] == CONTEXTS
+    cfg = T.TrainConfig(max_episodes=5, samples=1)
+    with pytest.raises(ValueError, match="is for contexts"):
+        T._load_checkpoint(tmp_path / "ck", [context_by_name("no_wind")], cfg, None, None, [])
+
+
+def test_one_episode_cap_is_accepted():
+    """`--episodes 1` used to fail on an option the user never set (min_episodes)."""
+    cfg = T.TrainConfig(max_episodes=1)
+    assert cfg.min_episodes == 1
+    r = CliRunner().invoke(app, ["train", "--context", "no_wind", "--episodes", "0"])
+    assert r.exit_code == 2 and "--episodes must be >= 1" in r.stderr
+    assert "TrainConfig" not in r.output
