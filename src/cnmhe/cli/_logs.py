@@ -9,6 +9,8 @@ import typer
 from rich.table import Table
 
 from cnmhe.cli._app import _fail, _progress, app, console
+from cnmhe.cli._outdir import check_output_folder
+from cnmhe.cli._outdir import claim as _claim
 
 
 @app.command()
@@ -27,6 +29,8 @@ def replay(
     example: bool = typer.Option(False, "--example", help="replay the example logs shipped "
                                                           "with the package"),
     out: Path = typer.Option(Path("runs/replay"), help="output folder"),
+    force: bool = typer.Option(False, "--force", help="replace OUT if it already holds a run's "
+                                                      "files"),
 ):
     """Run the disturbance estimators causally on flight logs (the disturbance EKF and the
     hand-tuned fixed-weight MHE, plus --model's NeuroMHE and --bank's contextual NeuroMHE,
@@ -51,6 +55,7 @@ def replay(
     try:
         if not paths:
             raise ValueError("give one or more LOG files, or --example")
+        check_output_folder(out, "replace", force=force)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             flight_logs = read_logs(paths)
@@ -77,7 +82,8 @@ def replay(
     with console.status(f"replaying {len(paths)} log(s) through {', '.join(ests)} "
                         "(the first run compiles)"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the replay's warnings are in the result, printed below
-        result = replay_logs(paths, ests, out, logs=flight_logs, trained_on=seen)
+        with _claim(out, "replace", force) as dest:
+            result = replay_logs(paths, ests, dest, logs=flight_logs, trained_on=seen)
     wall = time.perf_counter() - t0
     t = Table(title=f"force RMSE against the log's reference \\[mN], per flight "
                     f"({wall:.1f} s)")

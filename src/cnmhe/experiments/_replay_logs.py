@@ -56,7 +56,7 @@ class ReplayResult:
         contexts: context label -> estimator -> {mean, lo, hi, n} of the flights' RMSE.
         overall: estimator -> {mean, lo, hi, n} over every flight.
         estimates: log name -> estimator -> (F (T, 3), tau (T, 3)).
-        files: what was written (paths).
+        files: what was written (paths; names only in as_dict(), relative to the folder).
     """
 
     estimators: list[str]
@@ -69,7 +69,7 @@ class ReplayResult:
     def as_dict(self) -> dict:
         return {"estimators": self.estimators, "flights": self.flights,
                 "contexts": self.contexts, "overall": self.overall,
-                "files": [str(p) for p in self.files]}
+                "files": [Path(p).name for p in self.files]}  # all in the summary's folder
 
 
 def check_estimator_names(estimators: Mapping[str, object]) -> list[str]:
