@@ -47,6 +47,17 @@ _init_batch_est = eqx.filter_jit(jax.vmap(init_carry, in_axes=(None, 0, 0, 0)))
 _run_batch_est = eqx.filter_jit(jax.vmap(run_frames, in_axes=(None, 0, 0, 0, None)))
 
 
+def compiled_programs() -> int:
+    """How many programs `simulate`'s compiled functions hold so far (all batch modes).
+
+    A new value of any array leaf (a latency, a loss probability, a wind) reuses a program;
+    a new structure (estimator type, chunk length, fan count) adds one. Tests and sweeps
+    compare this count before and after a flight to prove a value did not recompile.
+    """
+    fns = (_init_single, _run_single, _init_batch, _run_batch, _init_batch_est, _run_batch_est)
+    return sum(f._cached._cache_size() for f in fns)
+
+
 def stack_estimators(estimators: list):
     """One estimator pytree whose array leaves have a leading flight axis (same structure)."""
     arrays = [eqx.filter(e, eqx.is_array) for e in estimators]
