@@ -47,9 +47,8 @@ __all__ = [
     "DESIGN_LATENCY_S", "FRAME_DT", "FlightRecord", "LinkConfig", "LinkQueue", "LoopCarry",
     "LoopConfig", "MAX_LATENCY_FRAMES", "PRNG_IMPL", "PlantOutput", "PlantState", "Scenario",
     "SensorBuffer", "SensorConfig", "SensorReadings", "compiled_programs", "environment_scenario",
-    "hover_state",
-    "hub_positions_w", "init_carry", "latency_warning", "link_init", "link_step", "make_rollout",
-    "n_frames_for", "pad_field", "plant_derivative", "plant_output", "plant_step", "rollout",
-    "run_frames", "scenario", "sensors_init", "sensors_step", "sim_key", "sim_keys", "simulate",
-    "stack_estimators", "stack_scenarios", "training_scenario",
+    "hover_state", "hub_positions_w", "init_carry", "latency_warning", "link_init", "link_step",
+    "make_rollout", "n_frames_for", "pad_field", "plant_derivative", "plant_output", "plant_step",
+    "rollout", "run_frames", "scenario", "sensors_init", "sensors_step", "sim_key", "sim_keys",
+    "simulate", "stack_estimators", "stack_scenarios", "training_scenario",
 ]
