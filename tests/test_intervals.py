@@ -99,3 +99,16 @@ def test_the_plain_t_interval_undercovers_skewed_data():
 
     assert _coverage(5, 1.0, 4000, t_interval) < 0.87
     assert _coverage(5, 1.0, 4000, mean_interval) == pytest.approx(0.95, abs=0.015)
+
+
+def test_evaluate_table_marks_too_few_seeds():
+    from cnmhe.experiments._grid import format_table, summarize
+
+    rows = [{"env": 1, "trajectory": "square", "seed": s, "crashed": False, "rmse_ape": v}
+            for s, v in enumerate((0.10, 0.12))]
+    rows += [{"env": 1, "trajectory": "figure8", "seed": s, "crashed": False, "rmse_ape": v}
+             for s, v in enumerate((0.20, 0.22, 0.21))]
+    text = format_table(summarize(rows), "RMSE APE")
+    square, figure8 = summarize(rows)[(1, "square")], summarize(rows)[(1, "figure8")]
+    assert square[1] > 0 and "(n = 2 < 3: too few for a useful interval)" in text
+    assert f"0.2100 [{figure8[1]:.4f}, {figure8[2]:.4f}]" in text

@@ -210,3 +210,12 @@ def test_from_metrics_takes_a_grid_row_and_ignores_the_rest():
     assert dead.crashed and dead.rmse_ape is None
     with pytest.raises(ValueError, match="lacks \\['seed'\\]"):
         FlightRow.from_metrics({k: v for k, v in grid_row.items() if k != "seed"})
+
+
+def test_table_marks_cells_of_too_few_seeds_and_says_why(results):
+    from cnmhe._intervals import FEW_CAPTION
+    from cnmhe.report import table1
+
+    csv_text, md = table1(results)
+    assert "(n = 2: too few)" in md and FEW_CAPTION in md  # env 2 hover has two seeds left
+    assert "±" not in md and "t-interval of the log, never below 0" in md
