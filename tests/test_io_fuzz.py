@@ -55,9 +55,9 @@ def base(n: int, attitude: str):
 
 # --- generating a table -------------------------------------------------------------------
 
-def mutate(draw, cols: list[tuple[str, np.ndarray]], meta: dict | None):
+def mutate(draw, cols: list[tuple[str, np.ndarray]]):
     kind = draw(st.sampled_from(["drop", "extra", "odd", "dtype", "time", "scale", "valid",
-                                 "context", "rows", "dup", "meta"]))
+                                 "context", "rows", "dup"]))
     n = len(cols[0][1]) if cols else 0
     pick = lambda: draw(st.integers(0, len(cols) - 1))  # noqa: E731
     rows = lambda: draw(st.lists(st.integers(0, max(n - 1, 0)), min_size=1, max_size=4))  # noqa
@@ -130,21 +130,29 @@ def mutate(draw, cols: list[tuple[str, np.ndarray]], meta: dict | None):
         cols[:] = [(c, v[:k]) for c, v in cols]
     elif kind == "dup" and cols:
         cols.append(cols[pick()])
-    elif kind == "meta" and meta is not None:
-        what = draw(st.sampled_from(["del", "mass", "inertia", "unknown", "frames", "version"]))
-        if what == "del":
-            meta.pop(draw(st.sampled_from(sorted(meta))), None)
-        elif what == "mass":
-            meta["mass"] = draw(st.sampled_from([-1, 0, 1e9, "heavy", None, float("nan")]))
-        elif what == "inertia":
-            meta["inertia"] = draw(st.sampled_from([[1, 2], [[1, 0, 0], [0, 1, 0], [0, 0, -1]],
-                                                    "diag", [1e-5] * 3]))
-        elif what == "unknown":
-            meta["colour"] = "red"
-        elif what == "frames":
-            meta["frames"] = {"world": "ned"}
-        else:
-            meta["schema_version"] = 99
+
+
+def mutate_meta(draw, meta: dict):
+    """Edit the metadata: a field removed, out of range, of the wrong type, unknown."""
+    what = draw(st.sampled_from(["del", "mass", "inertia", "unknown", "frames", "version",
+                                 "types"]))
+    if what == "del":
+        meta.pop(draw(st.sampled_from(sorted(meta))), None)
+    elif what == "mass":
+        meta["mass"] = draw(st.sampled_from([-1, 0, 1e9, "heavy", None, float("nan")]))
+    elif what == "inertia":
+        meta["inertia"] = draw(st.sampled_from([[1, 2], [[1, 0, 0], [0, 1, 0], [0, 0, -1]],
+                                                "diag", [1e-5] * 3]))
+    elif what == "unknown":
+        meta["colour"] = "red"
+    elif what == "types":
+        key = draw(st.sampled_from(["notes", "thrust_map", "context_value", "context",
+                                    "vehicle", "inertia"]))
+        meta[key] = draw(st.sampled_from([[1, 2], 5, "abc", {"a": 1}, [None], True]))
+    elif what == "frames":
+        meta["frames"] = {"world": "ned"}
+    else:
+        meta["schema_version"] = 99
 
 
 @st.composite
@@ -154,8 +162,10 @@ def tables(draw):
     cols0, meta0 = base(n, attitude)
     cols = [(c, np.asarray(v)) for c, v in cols0.items()]
     meta = json.loads(json.dumps(meta0))
-    for _ in range(draw(st.integers(0, 4))):
-        mutate(draw, cols, meta)
+    for _ in range(draw(st.integers(0, 3))):
+        mutate(draw, cols)
+    if draw(st.booleans()):
+        mutate_meta(draw, meta)
     fmt = draw(st.sampled_from(["parquet", "csv"]))
     meta_form = draw(st.sampled_from(["ok", "ok", "ok", "missing", "not json", "list"]))
     return cols, meta, fmt, meta_form
@@ -194,7 +204,7 @@ def as_number(x) -> float:
     if x is None:
         return math.nan
     if isinstance(x, bool):
-        return float(x)
+        raise ValueError(f"{x} is not a number")
     if isinstance(x, str):
         s = x.strip()
         if s.lower() in ("", "nan"):
@@ -233,8 +243,9 @@ def check_read_correctly(path: Path, log) -> None:
             assert [str(x) for x in data[c]] == list(v)
         elif c == "valid":
             words = {"true": 1.0, "false": 0.0}
-            want = [words.get(x.strip().lower(), None) if isinstance(x, str) and
-                    x.strip().lower() in words else as_number(x) for x in data[c]]
+            want = [float(x) if isinstance(x, bool) else words[x.strip().lower()]
+                    if isinstance(x, str) and x.strip().lower() in words else as_number(x)
+                    for x in data[c]]
             np.testing.assert_array_equal(np.asarray(want, float), v.astype(float), err_msg=c)
         else:
             want = np.array([as_number(x) for x in data[c]], float)

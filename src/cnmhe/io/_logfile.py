@@ -123,10 +123,13 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
         mapped = values.map(lambda v: {"true": 1, "false": 0}.get(str(v).strip().lower(), v))
         num = pd.to_numeric(mapped, errors="coerce").to_numpy(float)
         bad = ~np.isin(num, (0.0, 1.0))
+    elif pd.api.types.is_bool_dtype(values):  # true/false is not a position, a time, ...
+        num, bad = np.full(len(values), np.nan), values.notna().to_numpy(bool)
     elif pd.api.types.is_numeric_dtype(values):
         num, bad = values.to_numpy(float), np.zeros(len(values), bool)
     else:
         num = pd.to_numeric(values, errors="coerce").to_numpy(float)
+        num[values.map(lambda v: isinstance(v, bool | np.bool_)).to_numpy(bool)] = np.nan
         # A text cell becomes NaN under coercion; report it instead of silently dropping it.
         bad = np.isnan(num) & values.notna().to_numpy()
         if bad.any():
@@ -134,8 +137,10 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
             bad[bad] = ~text.isin(["nan", ""]).to_numpy()
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
+        cell = values.iloc[row]
+        cell = cell.item() if isinstance(cell, np.generic) else cell  # False, not np.False_
         issues.append(LogIssue("not_numeric", "error", f"{source}: column '{name}', row {row}: "
-                               f"value {values.iloc[row]!r} is not "
+                               f"value {cell!r} is not "
                                f"{'0/1' if name == S.VALID else 'a number'}. Fix: repair the cell",
                                name, row))
     return num.astype(bool) if name == S.VALID else num

@@ -20,12 +20,18 @@ FRAMES: dict[str, str] = {"world": "enu", "body": "flu", "quaternion": "wxyz_bod
 
 def _finite(name: str, value: Any) -> float:
     try:
+        if isinstance(value, bool | str):  # float(True) and float("1") would pass
+            raise TypeError
         x = float(value)
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}") from None
     if not math.isfinite(x):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return x
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
 
 
 @dataclass(frozen=True)
@@ -81,7 +87,11 @@ class ThrustMap:
 
 
 def _inertia(value: Any) -> np.ndarray:
-    J = np.array(value, dtype=float)
+    try:
+        J = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"LogMeta.inertia must be 3 principal moments or a 3x3 matrix in "
+                         f"kg m^2, got {value!r}") from None
     if J.shape == (3,):
         J = np.diag(J)
     if J.shape != (3, 3) or not np.all(np.isfinite(J)):
@@ -189,9 +199,21 @@ class LogMeta:
         if unknown:
             raise ValueError(f"metadata has unknown fields {unknown}; allowed: {sorted(known)} "
                              "(put free-form facts under 'notes')")
+        for key, kind, words in (("vehicle", str, "a name"), ("source", str, "text"),
+                                 ("notes", Mapping, "an object {..}"),
+                                 ("thrust_map", Mapping, "an object {'a', 'b', 'c0', "
+                                                         "'command_max'}")):
+            value = d.get(key)
+            if value is not None and not isinstance(value, kind):
+                raise ValueError(f"metadata {key} must be {words}, got {value!r}")
+        cv = d.get("context_value")
+        cv = [] if cv is None else [cv] if _is_number(cv) else cv
+        if not isinstance(cv, list) or not all(_is_number(x) for x in cv):
+            raise ValueError(f"metadata context_value must be a list of numbers (for example "
+                             f"[2.0] for a wind of 2 m/s), got {d.get('context_value')!r}")
         tm = d.get("thrust_map")
         return cls(mass=d["mass"], inertia=d["inertia"], context=d["context"],
-                   context_value=tuple(d.get("context_value") or ()),
+                   context_value=tuple(cv),
                    vehicle=d.get("vehicle", "unknown"), source=d.get("source", ""),
                    thrust_map=None if tm is None else ThrustMap.from_dict(tm),
                    notes=d.get("notes") or {})

@@ -257,8 +257,9 @@ def _check_context(cols, meta, rep):
                     "split the log into one file per context", column=S.CONTEXT_VALUE, row=row)
         elif (len(x) and meta is not None and len(meta.context_value) == 1
               and x[0] != meta.context_value[0]):
-            rep.add("context", "error", f"context_value {x[0]!r} differs from the metadata's "
-                    f"{meta.context_value[0]!r}", "make the column and the metadata agree",
+            rep.add("context", "error", f"context_value {float(x[0])!r} differs from the "
+                    f"metadata's {meta.context_value[0]!r}", "make the column and the metadata "
+                    "agree",
                     column=S.CONTEXT_VALUE, row=0)
 
 
