@@ -24,6 +24,12 @@ import equinox as eqx
 import cnmhe
 
 FORMAT_VERSION = 1
+# Largest unpacked members read: a model's meta.json takes a few kB (configuration, training
+# curve, the digests of its training logs), its weights a few hundred kB. The sizes an archive
+# declares are checked before a byte is unpacked (zipfile never unpacks past them: a member
+# larger than declared fails its CRC check), so a small file cannot inflate into gigabytes.
+MAX_META_BYTES = 16_000_000
+MAX_WEIGHTS_BYTES = 512_000_000
 
 
 def _weights_bytes(net) -> bytes:
@@ -59,8 +65,33 @@ def _jsonable(x):
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
+def _check_size(z: zipfile.ZipFile, path: Path, name: str, limit: int, what: str,
+                usual: str) -> None:
+    size = z.getinfo(name).file_size
+    if size > limit:
+        raise ValueError(f"model file {path}: its {name} is {size / 1e6:.3g} MB once unpacked, "
+                         f"more than the {limit / 1e6:g} MB a model's {what} may take ({usual} "
+                         "is usual): the file is damaged or not a model file; retrain or copy it "
+                         "again")
+
+
+def _parse_meta(path: Path, raw: bytes) -> dict:
+    try:
+        meta = json.loads(raw)
+    except (ValueError, RecursionError) as exc:  # bad JSON or UTF-8; absurdly deep nesting
+        meta = exc
+    if not isinstance(meta, dict):
+        why = meta if isinstance(meta, Exception) else f"a JSON {type(meta).__name__}"
+        raise ValueError(f"model file {path}: its meta.json is not a JSON object ({why}); the "
+                         "file is damaged or not a model file: retrain or copy it again")
+    return meta
+
+
 def read_meta(path: str | Path) -> tuple[dict, bytes]:
-    """(meta, weight bytes) of a model file, with every check except the skeleton's."""
+    """(meta, weight bytes) of a model file, with every check except the skeleton's.
+
+    The members' unpacked sizes are checked (at most MAX_META_BYTES and MAX_WEIGHTS_BYTES)
+    before they are read."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"model file {path} does not exist")
@@ -70,11 +101,14 @@ def read_meta(path: str | Path) -> tuple[dict, bytes]:
             lacking = sorted({"meta.json", "weights.eqx"} - names)
             if lacking:
                 raise ValueError(f"model file {path} lacks {lacking}: not a model file")
-            meta = json.loads(z.read("meta.json"))
+            _check_size(z, path, "meta.json", MAX_META_BYTES, "metadata", "a few kB")
+            _check_size(z, path, "weights.eqx", MAX_WEIGHTS_BYTES, "weights", "under 1 MB")
+            raw = z.read("meta.json")
             blob = z.read("weights.eqx")
-    except (zipfile.BadZipFile, EOFError, OSError) as exc:
+    except (zipfile.BadZipFile, EOFError, OSError, NotImplementedError) as exc:
         raise ValueError(f"model file {path} is not a readable model archive (truncated or not "
                          f"a model: {exc}); retrain or copy it again") from exc
+    meta = _parse_meta(path, raw)
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
         raise ValueError(f"model file {path} has format_version {version!r}; this cnmhe "
