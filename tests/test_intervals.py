@@ -38,9 +38,10 @@ def test_two_flights_of_the_issue_give_a_positive_interval_marked_too_few():
     assert (lo, hi) == pytest.approx((math.exp(y.mean() + y.var(ddof=1) / 2 - half),
                                       math.exp(y.mean() + y.var(ddof=1) / 2 + half)), rel=1e-6)
     assert 0 < lo < m < hi
+    # printed: the mean and the warning, not an interval of [0.00, 454066.92] mN
     text = format_mean_interval(m, lo, hi, 2, digits=2, scale=1e3)
-    assert text.startswith("6.67 [") and text.endswith("(n = 2 < 3: too few for a useful interval)")
-    assert format_mean_interval(m, lo, hi, 2, short=True).endswith("(n = 2: too few)")
+    assert text == "6.67 (n = 2 < 3: too few for a useful interval)"
+    assert format_mean_interval(m, lo, hi, 2, short=True) == "0.007 (n = 2: too few)"
 
 
 def test_enough_values_carry_no_warning_and_edge_cases_are_explicit():

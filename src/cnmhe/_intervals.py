@@ -24,8 +24,9 @@ with ybar, s^2 the mean and variance (ddof 1) of y. Why this one:
 Its simulated coverage on lognormal data is 0.93-0.96 for n = 3 ... 20 and sigma <= 1 (see the
 tests). The point estimate stays the sample mean.
 
-With fewer than FEW_FOR_INTERVAL values an interval says next to nothing (t_{0.975, 1} = 12.7):
-`format_mean_interval` then marks the number instead of letting a reader trust it.
+With fewer than FEW_FOR_INTERVAL values an interval says next to nothing (t_{0.975, 1} = 12.7;
+2.91 and 10.42 mN give [0.00, 454067] mN): `format_mean_interval` then prints the mean with a
+warning instead of the interval; `mean_interval` still returns it, for whoever wants it.
 """
 
 from __future__ import annotations
@@ -93,12 +94,13 @@ def few_note(n: int, short: bool = False) -> str:
 
 
 FEW_CAPTION = (f"Cells marked 'too few' rest on fewer than {FEW_FOR_INTERVAL} values: their "
-               "interval (if any) is too wide to say anything.")
+               "interval is too wide to say anything and is not printed.")
 
 
 def format_mean_interval(mean: float, lo: float, hi: float, n: int, digits: int = 3,
                          scale: float = 1.0, short: bool = False) -> str:
-    """'0.231 [0.201, 0.265]'; '0.231 [0.05, 0.97] (n = 2 < 3: too few ...)'; '—' for no value.
+    """'0.231 [0.201, 0.265]'; '0.231 (n = 2 < 3: too few for a useful interval)' (the
+    interval is left out: it says nothing); '—' for no value.
 
     Args:
         mean, lo, hi: from `mean_interval`. n: the number of values behind them.
@@ -108,8 +110,7 @@ def format_mean_interval(mean: float, lo: float, hi: float, n: int, digits: int 
     if n == 0 or not math.isfinite(mean):
         return "—"
     f = lambda v: f"{scale * v:.{digits}f}"
-    text = f(mean)
-    if math.isfinite(lo) and math.isfinite(hi):
-        text += f" [{f(lo)}, {f(hi)}]"
     note = few_note(n, short)
-    return f"{text} ({note})" if note else text
+    if note:  # two values give [0.00, 454066.92] mN for 2.91 and 10.42: not worth printing
+        return f"{f(mean)} ({note})"
+    return f"{f(mean)} [{f(lo)}, {f(hi)}]"
