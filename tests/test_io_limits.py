@@ -188,3 +188,51 @@ def test_two_valid_rows_pass_the_valid_check(log):
     cols["valid"] = np.zeros(N, bool)
     cols["valid"][[3, 9]] = True
     assert [i for i in check_columns(cols, log.meta) if i.column == "valid"] == []
+
+
+# --- the command line --------------------------------------------------------------------
+
+def _log_folder(tmp_path, log, valid=None):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    write_log(log, folder / "a.parquet")
+    if valid is None:
+        write_log(log, folder / "b.parquet")
+    else:
+        _write_with_valid(folder, log, valid, ".parquet").rename(folder / "b.parquet")
+    return folder
+
+
+def _run(args):
+    from typer.testing import CliRunner
+
+    from cnmhe.cli import app
+    r = CliRunner().invoke(app, args)
+    return r.exit_code, " ".join(r.output.split())
+
+
+@pytest.mark.parametrize("command", ["replay", "train", "select"])
+def test_the_commands_that_read_logs_take_the_limits(tmp_path, log, command):
+    folder = _log_folder(tmp_path, log)
+    out = tmp_path / "out"
+    head = {"replay": ["replay", str(folder / "a.parquet"), str(folder / "b.parquet")],
+            "train": ["train", "--logs", str(folder), "--context", "left_crosswind_low"],
+            "select": ["select", "--logs", str(folder), "--budget", "1"]}[command]
+    code, text = _run([*head, "--out", str(out), "--max-log-rows", "100"])
+    assert code == 2
+    for name in ("a.parquet", "b.parquet"):
+        assert (f"{name}: {N} rows, more than the limit of 100 rows. Fix: split the flight into "
+                "shorter logs, or raise the limit (--max-log-rows") in text
+    code, text = _run([*head, "--out", str(out), "--max-log-mb", "0.001"])
+    assert code == 2 and "a.parquet: " in text and "larger than the limit of 0.001 MB" in text
+    code, text = _run([*head, "--out", str(out), "--max-log-rows", "0"])
+    assert code == 2 and "--max-log-rows 0: give a positive number of rows" in text
+    assert not out.exists() or not any(out.rglob("*.*"))
+
+
+def test_train_refuses_a_log_with_no_valid_row_naming_it(tmp_path, log):
+    folder = _log_folder(tmp_path, log, valid=np.zeros(N, bool))
+    code, text = _run(["train", "--logs", str(folder), "--context", "left_crosswind_low",
+                       "--out", str(tmp_path / "out")])
+    assert code == 2
+    assert "b.parquet: column 'valid': no valid row: every row has valid = 0" in text

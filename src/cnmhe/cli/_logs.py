@@ -13,6 +13,34 @@ from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
 
 
+def max_log_rows_option():
+    return typer.Option(None, "--max-log-rows", help="refuse a log with more rows than this, "
+                                                     "before reading it (default 1000000)")
+
+
+def max_log_mb_option():
+    return typer.Option(None, "--max-log-mb", help="refuse a log file larger than this many MB, "
+                                                   "before reading it (default 512)")
+
+
+def log_limits(max_log_rows: int | None, max_log_mb: float | None):
+    """The validation settings of --max-log-rows / --max-log-mb (None: the defaults)."""
+    from cnmhe.io import ValidationConfig
+
+    if max_log_rows is not None and max_log_rows < 1:
+        _fail(f"--max-log-rows {max_log_rows}: give a positive number of rows")
+    if max_log_mb is not None and not max_log_mb > 0:
+        _fail(f"--max-log-mb {max_log_mb}: give a positive size in MB")
+    given = {"max_rows": max_log_rows, "max_mb": max_log_mb}
+    return ValidationConfig(**{k: v for k, v in given.items() if v is not None})
+
+
+def _reading(bar):
+    """A read_logs progress callback that drives a rich progress bar (rows of each file)."""
+    task = bar.add_task("reading logs", total=None)
+    return lambda m, d, n: bar.update(task, description=m, completed=d, total=n)
+
+
 @app.command()
 def replay(
     logs: list[Path] = typer.Argument(None, help="flight logs in the schema (.parquet, or .csv "
@@ -31,6 +59,8 @@ def replay(
     out: Path = typer.Option(Path("runs/replay"), help="output folder"),
     force: bool = typer.Option(False, "--force", help="replace OUT if it already holds a run's "
                                                       "files"),
+    max_log_rows: int = max_log_rows_option(),
+    max_log_mb: float = max_log_mb_option(),
 ):
     """Run the disturbance estimators causally on flight logs (the disturbance EKF and the
     hand-tuned fixed-weight MHE, plus --model's NeuroMHE and --bank's contextual NeuroMHE,
@@ -58,7 +88,9 @@ def replay(
         check_output_folder(out, "replace", force=force)
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            flight_logs = read_logs(paths)
+            limits = log_limits(max_log_rows, max_log_mb)
+            with _progress() as bar:
+                flight_logs = read_logs(paths, limits, _reading(bar))
         vehicle = common_vehicle(flight_logs)
         ests = baseline_estimators(vehicle, exact=exact)
         seen: dict[str, set] = {}
@@ -118,7 +150,7 @@ def replay(
                   "estimate file(s)")
 
 
-def _load_set(folder: Path, holdout: int, contexts: str | None = None):
+def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=None):
     import warnings
 
     from cnmhe.experiments._logset import load_log_set
@@ -130,7 +162,9 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None):
             warnings.simplefilter("always")
             keep = None if contexts is None else [c.strip() for c in contexts.split(",")
                                                   if c.strip()]
-            ls = load_log_set(check_log_folder(folder), holdout, contexts=keep)
+            paths = check_log_folder(folder)
+            with _progress() as bar:
+                ls = load_log_set(paths, holdout, config, contexts=keep, progress=_reading(bar))
     except (LogValidationError, ValueError) as exc:
         _fail(str(exc))
     for w in caught:
@@ -159,11 +193,11 @@ def _mN(v) -> str:
 
 
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
-                          lr: float, holdout: int, loss: str) -> None:
-    """`cnmhe train --logs DIR --context NAME`."""
+                          lr: float, holdout: int, loss: str, config=None) -> None:
+    """`cnmhe train --logs DIR --context NAME` (`config`: validation settings and limits)."""
     from cnmhe.experiments._logbank import train_on_logs
 
-    ls = _load_set(folder, holdout)
+    ls = _load_set(folder, holdout, config=config)
     cfg = _log_config(episodes, net, lr, loss)
     if context not in ls.contexts:
         _fail(f"--context {context!r}: no log in {folder} has this label; the logs hold "
@@ -189,14 +223,15 @@ def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: in
 
 
 def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: int,
-                           holdout: int, selection, loss: str, contexts: str | None) -> None:
-    """`cnmhe select --logs DIR --budget K`."""
+                           holdout: int, selection, loss: str, contexts: str | None,
+                           config=None) -> None:
+    """`cnmhe select --logs DIR --budget K` (`config`: validation settings and limits)."""
     import sys
 
     from cnmhe.cli._models import _print_table
     from cnmhe.experiments._logbank import select_from_logs
 
-    ls = _load_set(folder, holdout, contexts)
+    ls = _load_set(folder, holdout, contexts, config)
     cfg = _log_config(episodes, "weightnet", 1e-4, loss)
     t0 = time.perf_counter()
     with _progress() as bar:

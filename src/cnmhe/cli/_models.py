@@ -8,6 +8,7 @@ import typer
 from rich.table import Table
 
 from cnmhe.cli._app import _fail, _progress, app, console, err_console
+from cnmhe.cli._logs import log_limits, max_log_mb_option, max_log_rows_option
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
 
@@ -46,6 +47,8 @@ def train(
                                          "labelled --context) instead of the simulator"),
     holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
     lr: float = typer.Option(1e-4, help="Adam learning rate (paper 1e-4)"),
+    max_log_rows: int = max_log_rows_option(),
+    max_log_mb: float = max_log_mb_option(),
 ):
     """Train a NeuroMHE model (Algorithm 1's inner loop) and write OUT/models/<context>.cnmhe
     with its training curve (OUT/models/<context>.curve.png); with --logs, from flight logs
@@ -62,7 +65,8 @@ def train(
 
         with _claim(out, "update"):
             train_from_log_folder(logs, context, out, episodes=episodes, net=net, lr=lr,
-                                  holdout=holdout, loss=loss)
+                                  holdout=holdout, loss=loss,
+                                  config=log_limits(max_log_rows, max_log_mb))
         return
     try:
         names = list(CONTEXT_NAMES) if context == "all" else [context_by_name(context).name]
@@ -109,6 +113,8 @@ def select(
     holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
     contexts: str = typer.Option(None, help="comma-separated contexts to select over (default "
                                             "the 13, or with --logs every label in the logs)"),
+    max_log_rows: int = max_log_rows_option(),
+    max_log_mb: float = max_log_mb_option(),
 ):
     """Contextual NeuroMHE (Algorithm 1): GP-select K contexts, train each, fill V; write the
     bank (models, V.json/csv/png, manifest.json with the selection trace). With --logs the
@@ -132,7 +138,8 @@ def select(
             _fail(str(exc))
         with _claim(out, "update"):
             select_from_log_folder(logs, budget, out, episodes=episodes, holdout=holdout,
-                                   selection=sel, loss=loss, contexts=contexts)
+                                   selection=sel, loss=loss, contexts=contexts,
+                                   config=log_limits(max_log_rows, max_log_mb))
         return
     try:
         if executor not in EXECUTORS:

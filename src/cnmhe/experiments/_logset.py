@@ -65,17 +65,18 @@ class LogSet:
 
 
 def load_log_set(paths: Sequence[str | Path], holdout: int = 1, config=None,
-                 contexts: Sequence[str] | None = None) -> LogSet:
+                 contexts: Sequence[str] | None = None, progress=None) -> LogSet:
     """Read, validate and split logs (every problem of every log in one LogValidationError).
 
     `contexts` keeps only the logs with these labels (default: every log); a label that no log
-    carries is a ValueError.
+    carries is a ValueError. `config` holds the validation thresholds and size limits,
+    `progress` is passed to `read_logs`.
     """
     if isinstance(holdout, bool) or not isinstance(holdout, int) or holdout < 0:
         raise ValueError(f"--holdout {holdout!r}: give the number of logs per context kept for "
                          "validation, an integer >= 0")
     paths = [Path(p) for p in paths]
-    logs = read_logs(paths, config)
+    logs = read_logs(paths, config, progress)
     if contexts is not None:
         present = sorted({log.meta.context for log in logs})
         absent = [c for c in contexts if c not in present]

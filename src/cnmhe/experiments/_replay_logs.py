@@ -84,15 +84,20 @@ def check_estimator_names(estimators: Mapping[str, object]) -> list[str]:
     return names
 
 
-def read_logs(paths: Sequence[str | Path], config: ValidationConfig | None = None):
-    """Read and validate every log; raise one LogValidationError with all problems of all."""
+def read_logs(paths: Sequence[str | Path], config: ValidationConfig | None = None,
+              progress=None):
+    """Read and validate every log; raise one LogValidationError with all problems of all.
+
+    `progress(message, rows read, rows in the file)` is called while each file is read."""
     if not paths:
         raise ValueError("no log paths given")
     logs, issues = [], []
-    for p in paths:
+    for k, p in enumerate(paths):
         p = Path(p)
+        each = None if progress is None else (
+            lambda m, d, n, k=k: progress(f"{m} (log {k + 1} of {len(paths)})", d, n))
         try:
-            logs.append(read_log(p, config))
+            logs.append(read_log(p, config, each))
         except FileNotFoundError as exc:
             issues.append(LogIssue("missing_file", "error", f"{p}: {exc}. Fix: check the path"))
         except LogValidationError as exc:
