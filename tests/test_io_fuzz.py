@@ -92,7 +92,7 @@ def mutate(draw, cols: list[tuple[str, np.ndarray]]):
             v = np.array([str(x) for x in v], object)
             v[rows()] = draw(st.sampled_from(["abc", "1,5", "0x10", "1e", " ", "inf", "--1"]))
         cols[i] = (name, v)
-    elif kind == "time" and cols and cols[0][0] == "t" and n >= 2:
+    elif kind == "time" and cols and cols[0][0] == "t" and n >= 2 and cols[0][1].dtype.kind in "fi":
         t = cols[0][1].astype(float).copy()
         how = draw(st.sampled_from(["swap", "dup", "reverse", "ms", "jump"]))
         i, j = draw(st.integers(0, n - 1)), draw(st.integers(0, n - 1))

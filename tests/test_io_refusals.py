@@ -33,11 +33,25 @@ def test_a_csv_that_is_not_utf8_is_refused_naming_it(tmp_path, log):
 
 def test_an_unclosed_quote_and_an_empty_csv_are_refused_naming_them(tmp_path, log):
     path = write_log(log, tmp_path / "flight.csv")
-    path.write_text(path.read_text() + '"0.5,1\n')
+    body, last = path.read_text().rstrip("\n").rsplit(",", 1)
+    path.write_text(f'{body},"{last}\n')  # the last cell opens a quote that never closes
     assert f"{path}: not a readable CSV table (" in refusal(path)
     path.write_bytes(b"")
     assert (f"{path}: not a readable CSV table (No columns to parse from file). Fix: save it "
             "as comma-separated UTF-8 text with one header row") in refusal(path)
+
+
+def test_a_csv_cut_short_inside_its_last_row_is_refused(tmp_path, log):
+    # pandas fills the missing cells of a short last row with NaN; where that column is one
+    # the reader ignores, the cut-short file was read as if complete.
+    path = write_log(log, tmp_path / "flight.csv")
+    lines = path.read_text().splitlines()
+    lines = [lines[0] + ",extra"] + [line + ",1" for line in lines[1:]]
+    lines[-1] = lines[-1][: -len(",1")]  # the last row lost its last field
+    path.write_text("\n".join(lines))
+    fields = lines[0].count(",") + 1
+    assert (f"{path}: row 59: {fields - 1} of the header's {fields} fields: the file looks cut "
+            "short. Fix: copy it again, or drop the incomplete last row") in refusal(path)
 
 
 @pytest.mark.parametrize("cut", [0.5, 0.999])

@@ -4,13 +4,15 @@ A 65 MB Parquet file of 10 M rows once took 7.8 GB of memory and 50 s to read, w
 shown. So before anything is parsed: the file's size against `ValidationConfig.max_mb`; a
 Parquet file's footer (its length is in the file's last 8 bytes) against `max_meta_mb` and its
 row count (from the footer) against `max_rows`; a CSV's line count (one pass over the bytes in
-constant memory) against `max_rows`. The table is then read CHUNK_ROWS rows at a time, calling
+constant memory) against `max_rows`, and its last row for a cut (fewer fields than the
+header). The table is then read CHUNK_ROWS rows at a time, calling
 `progress(message, rows read, rows in total)` after each chunk. A file the parser cannot read
 (truncated, not UTF-8, not a table) becomes a `LogValidationError` that names it.
 """
 
 from __future__ import annotations
 
+import csv
 import os
 import struct
 from collections import Counter
@@ -98,6 +100,25 @@ def count_lines(path: Path, block: int = 1 << 20) -> int:
     return n + (last != b"\n")
 
 
+def check_last_row(path: Path, n_fields: int, rows: int, block: int = 1 << 16) -> None:
+    """Refuse a CSV cut short inside its last row (fewer fields than the header), which pandas
+    would fill with NaN. Only the file's last block is read."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        f.seek(max(size - block, 0))
+        lines = f.read().rstrip(b"\r\n").rsplit(b"\n", 1)
+    if rows < 1 or (len(lines) < 2 and size > block):
+        return  # no data row, or a last line too long to judge
+    try:
+        fields = next(csv.reader([lines[-1].decode("utf-8")]), [])
+    except (UnicodeDecodeError, csv.Error):
+        return  # the parser reports it
+    if 0 < len(fields) < n_fields:
+        raise refuse(path, "truncated", f"row {rows - 1}: {len(fields)} of the header's "
+                     f"{n_fields} fields: the file looks cut short", "copy it again, or drop "
+                     "the incomplete last row")
+
+
 def read_csv_limited(path: Path, config: ValidationConfig | None = None,
                      progress: Progress | None = None, **kw) -> pd.DataFrame:
     """A CSV within the size and row limits, read in chunks; every failure names the file."""
@@ -107,7 +128,9 @@ def read_csv_limited(path: Path, config: ValidationConfig | None = None,
     check_rows(path, rows, cfg)
     try:
         header = read_csv_exact(path, header=None, nrows=1, dtype=str, keep_default_na=False)
-        check_unique(path, [str(c) for c in header.iloc[0]] if len(header) else [])
+        names = [str(c) for c in header.iloc[0]] if len(header) else []
+        check_unique(path, names)
+        check_last_row(path, len(names), rows)
         _report(progress, path, 0, rows)
         chunks, done = [], 0
         with read_csv_exact(path, chunksize=CHUNK_ROWS, **kw) as reader:
