@@ -141,9 +141,9 @@ def read_csv_limited(path: Path, config: ValidationConfig | None = None,
         if len(chunks) != 1:  # none: a header without rows
             return pd.concat(chunks, ignore_index=True) if chunks else read_csv_exact(path, **kw)
         return chunks[0]
-    except (ValueError, OverflowError, pd.errors.ParserError) as exc:
-        if isinstance(exc, LogValidationError):
-            raise
+    except LogValidationError:
+        raise
+    except (ValueError, OverflowError) as exc:  # ParserError, UnicodeDecodeError among them
         raise refuse(path, "unreadable", f"not a readable CSV table ({_reason(exc)})",
                      "save it as comma-separated UTF-8 text with one header row "
                      "(docs/flight_logs.md)") from exc
@@ -176,9 +176,9 @@ def read_parquet_limited(path: Path, config: ValidationConfig | None = None,
             done += batch.num_rows
             _report(progress, path, done, total)
         frame = pa.Table.from_batches(batches, schema=schema).to_pandas()
+    except LogValidationError:
+        raise
     except (pa.ArrowException, OSError, ValueError, TypeError) as exc:
-        if isinstance(exc, LogValidationError):
-            raise
         raise refuse(path, "unreadable", f"not a readable Parquet file ({_reason(exc)})",
                      fix) from exc
     return frame, embedded
