@@ -16,8 +16,9 @@ with ybar, s^2 the mean and variance (ddof 1) of y. Why this one:
   * both ends are positive for any data, and the interval is skewed like the metric;
   * it is an interval for the arithmetic mean, the number the tables print (a plain t-interval
     on log x would be one for the geometric mean, which is smaller);
-  * for a small spread (s -> 0, seeds that agree to a few percent, the usual case) it reduces
-    to mean x (1 -+ t s / sqrt(n)), the familiar Student-t interval;
+  * for a small spread (seeds that agree to a few percent, the usual case) s is about the
+    coefficient of variation and the interval about mean (1 -+ t s / sqrt(n)): the familiar
+    Student-t interval;
   * a bootstrap needs more values than we have: two or three seeds give three to ten distinct
     resamples, and a percentile bootstrap of n = 3 covers 0.70-0.76 instead of 0.95 (n = 5:
     0.80-0.83) on lognormal data of log-spread 0.1-0.5.
@@ -36,7 +37,7 @@ import math
 import numpy as np
 from scipy import stats
 
-# Below this many values the printed interval carries a warning (n = 2 has t = 12.7).
+# Below this many values a table prints the mean and a warning, no interval (n = 2: t = 12.7).
 FEW_FOR_INTERVAL = 3
 
 
