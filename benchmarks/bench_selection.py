@@ -45,6 +45,7 @@ from cnmhe.contextual import (
     oracle_greedy,
     select_contexts,
 )
+from cnmhe.contextual._gain import expected_gain
 
 KS = (1, 2, 3, 4, 5)
 SLOPES = (0.05, 0.3, 1.0)
@@ -63,6 +64,7 @@ def _selectors() -> dict[str, SelectionConfig | str]:
         out[f"{name}/{base.first}"] = base
         out[f"{name}/{other}"] = replace(base, first=other)
     out["kmedian"] = "kmedian"
+    out["structure_oracle"] = "structure_oracle"
     out["oracle_greedy"] = "oracle_greedy"
     return out
 
@@ -81,8 +83,8 @@ def layout(name: str, rng) -> ContextSpace:
 
 
 def synthetic_table(rng, emb: np.ndarray, slope: float, smooth: float, aniso: float,
-                    noise: float) -> np.ndarray:
-    """(13, 13) loss table of the generator in the module docstring."""
+                    noise: float) -> tuple[np.ndarray, np.ndarray]:
+    """(13, 13) loss table of the generator in the module docstring, and J0 (13,)."""
     n, d = emb.shape
     own = 1.0 + 0.1 * _gp_sample(rng, emb, smooth)
     hard = rng.uniform() * 0.1 * _gp_sample(rng, emb, smooth)
@@ -95,7 +97,32 @@ def synthetic_table(rng, emb: np.ndarray, slope: float, smooth: float, aniso: fl
     h = dist ** rng.uniform(1.0, 2.0)
     h *= np.linalg.norm(delta, axis=-1).mean() / h.mean()
     V = own[:, None] + hard[None, :] + slope * vary[:, None] * h
-    return V + noise * rng.standard_normal((n, n))
+    return V + noise * rng.standard_normal((n, n)), own
+
+
+def structure_oracle(V: np.ndarray, own: np.ndarray, smooth: float, emb: np.ndarray,
+                     budget: int) -> tuple[int, ...]:
+    """A reference, not a selector: knows the whole table except J0 at untrained contexts,
+    which it predicts by J0's exact GP posterior (the generator's kernel); picks by the expected
+    coverage gain (first pick: the lowest expected mean loss). What a perfect transfer model
+    could reach when the own-context quality must be explored."""
+    rest = V - own[:, None]
+    d2 = np.sum((emb[:, None] - emb[None]) ** 2, axis=-1)
+    K = 0.01 * np.exp(-0.5 * d2 / smooth**2) + 1e-9 * np.eye(len(emb))
+    order: list[int] = []
+    for _ in range(budget):
+        if not order:
+            order.append(int(np.argmin((1.0 + rest).mean(axis=1))))
+            continue
+        Kt = K[np.ix_(order, order)]
+        w = np.linalg.solve(Kt, K[order]).T  # (n, k)
+        mu = 1.0 + w @ (own[order] - 1.0)
+        sd = np.sqrt(np.maximum(np.diag(K) - np.sum(w * K[:, order], axis=1), 0.0))
+        gain = expected_gain(mu[:, None] + rest, np.broadcast_to(sd[:, None], V.shape),
+                             V[order].min(axis=0))
+        gain[order] = -np.inf
+        order.append(int(np.argmax(gain)))
+    return tuple(order)
 
 
 def _subset_stats(V: np.ndarray, ks) -> dict[int, tuple[float, float]]:
@@ -108,8 +135,10 @@ def _subset_stats(V: np.ndarray, ks) -> dict[int, tuple[float, float]]:
     return out
 
 
-def score(V: np.ndarray, space: ContextSpace, selectors: dict) -> dict[str, list[float]]:
-    """selector -> gap closed at each K of KS (NaN where the gap vanishes)."""
+def score(V: np.ndarray, space: ContextSpace, selectors: dict,
+          oracle_info: tuple[np.ndarray, float] | None = None) -> dict[str, list[float]]:
+    """selector -> gap closed at each K of KS (NaN where the gap vanishes); `oracle_info`
+    (J0, smooth) of a synthetic table adds the structure oracle."""
     stats = _subset_stats(V, KS)
     K = max(KS)
     out = {}
@@ -118,6 +147,10 @@ def score(V: np.ndarray, space: ContextSpace, selectors: dict) -> dict[str, list
             order = kmedian_greedy(space.embedding, K)
         elif how == "oracle_greedy":
             order = oracle_greedy(V, K)
+        elif how == "structure_oracle":
+            if oracle_info is None:
+                continue
+            order = structure_oracle(V, *oracle_info, space.embedding, K)
         else:
             order = select_contexts(space, K, lambda i: V[i], how).order
         cover = np.minimum.accumulate(V[list(order)], axis=0).mean(axis=1)
@@ -199,9 +232,9 @@ def main(argv=None) -> dict:
     for p, (slope, smooth, aniso, noise) in enumerate(cells * per_cell):
         lay = LAYOUTS[p % len(LAYOUTS)]
         space = layout(lay, rng)
-        V = synthetic_table(rng, space.embedding, slope, smooth, aniso, noise)
+        V, own = synthetic_table(rng, space.embedding, slope, smooth, aniso, noise)
         results.append({"slope": slope, "smooth": smooth, "aniso": aniso, "noise": noise,
-                        "layout": lay, "gap": score(V, space, selectors)})
+                        "layout": lay, "gap": score(V, space, selectors, (own, smooth))})
     wall = time.perf_counter() - t0
     by_slope = summarise(results, lambda r: f"slope {r['slope']:g}", selectors)
     _print("Synthetic tables by transfer slope", by_slope, selectors)
@@ -223,7 +256,7 @@ def main(argv=None) -> dict:
         gap = score(V, space, selectors)
         real[path] = gap
         print(f"\nreal table {path}: gap closed (%) at K = {KS}")
-        for s in names:
+        for s in gap:
             print(f"{s:18s}" + " ".join(f"{100 * g:6.0f}" for g in gap[s]))
     print(f"\n{len(results)} synthetic problems in {wall:.0f} s; random = mean over all K-subsets,"
           " best = brute force; the first pick rule after the slash")

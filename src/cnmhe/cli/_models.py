@@ -94,6 +94,27 @@ def train(
                           f"{path}")
 
 
+def _selection_config(selector: str | None, alpha: str | None, beta: float):
+    """The SelectionConfig of `select`'s --selector (and its older --alpha spelling); a bad
+    value fails with exit code 2 and a message on stderr."""
+    from cnmhe.contextual import ALPHA_MODES, DEFAULT_SELECTOR, SELECTORS, SelectionConfig
+
+    if alpha is not None and alpha not in ALPHA_MODES:
+        _fail(f"--alpha {alpha!r}: allowed {', '.join(ALPHA_MODES)}; or use --selector "
+              f"{'|'.join(SELECTORS)}")
+    if selector is not None and alpha is not None and selector != alpha:
+        _fail(f"--alpha {alpha} contradicts --selector {selector}: --alpha is the older "
+              "spelling of --selector paper|fitted, give only one")
+    name = selector or alpha or DEFAULT_SELECTOR
+    if name not in SELECTORS:
+        _fail(f"--selector {name!r}: allowed {', '.join(SELECTORS)} (default "
+              f"{DEFAULT_SELECTOR})")
+    try:
+        return SelectionConfig.from_selector(name, beta=beta)
+    except ValueError as exc:
+        _fail(f"--beta {beta!r}: {exc}")
+
+
 @app.command()
 def select(
     budget: int = typer.Option(3, help="K, the number of contexts to train"),
@@ -107,7 +128,10 @@ def select(
     episodes: int = typer.Option(20, help="most training episodes per context"),
     samples: int = typer.Option(5, help="training flights per episode"),
     beta: float = typer.Option(1.0, help="exploration weight of Eq. 7 (paper 1.0)"),
-    alpha: str = typer.Option("paper", help="gap slope: paper (1e-3) or fitted"),
+    selector: str = typer.Option(None, help="paper (Eq. 7, alpha 1e-3), fitted (Eq. 7, alpha "
+                                            "fitted to the rows of V) or transfer (a model of "
+                                            "all of V, expected coverage gain; the default)"),
+    alpha: str = typer.Option(None, help="older spelling of --selector paper|fitted"),
     logs: Path = typer.Option(None, help="select over the contexts of the flight logs in this "
                                          "folder (V by replay) instead of the simulator"),
     holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
@@ -120,11 +144,11 @@ def select(
     bank (models, V.json/csv/png, manifest.json with the selection trace). With --logs the
     contexts are the logs' labels, models are trained on each context's training logs and V is
     the force RMSE on every context's validation logs."""
-    from cnmhe.contextual import SelectionConfig
     from cnmhe.experiments import EXECUTORS
     from cnmhe.experiments._bankbuild import build_bank
     from cnmhe.world import CONTEXT_NAMES, context_by_name
 
+    sel = _selection_config(selector, alpha, beta)
     try:
         check_output_folder(out, "update")
     except ValueError as exc:
@@ -132,10 +156,6 @@ def select(
     if logs is not None:
         from cnmhe.cli._logs import select_from_log_folder
 
-        try:
-            sel = SelectionConfig(beta=beta, alpha_mode=alpha)
-        except ValueError as exc:
-            _fail(str(exc))
         with _claim(out, "update"):
             select_from_log_folder(logs, budget, out, episodes=episodes, holdout=holdout,
                                    selection=sel, loss=loss, contexts=contexts,
@@ -152,7 +172,6 @@ def select(
         if seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {seeds}")
         cfg = _train_config(loss, episodes, samples, "weightnet")
-        sel = SelectionConfig(beta=beta, alpha_mode=alpha)
         if workers < 1:
             raise ValueError(f"--workers must be >= 1, got {workers}")
     except ValueError as exc:
@@ -168,7 +187,8 @@ def select(
                              progress=lambda m: status.update(m), contexts=names)
     except ValueError as exc:
         _fail(str(exc))
-    console.print(f"GP picks (K={budget}): {res['selection']['gp']['names'][:budget]}")
+    console.print(f"picks ({sel.selector}, K={budget}): "
+                  f"{res['selection']['gp']['names'][:budget]}")
     _print_table(res["table"])
     console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")
 

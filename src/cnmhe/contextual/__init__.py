@@ -1,4 +1,5 @@
-"""Contextual layer: context space, GP selection (Algorithm 1, Eqs. 4-7), baselines, table V.
+"""Contextual layer: context space, selection (Algorithm 1, Eqs. 4-7: the paper's GP rule and a
+transfer model of the whole table), baselines, table V.
 
 NumPy set-up code: it runs between training runs, never inside a compiled loop.
 """
@@ -22,9 +23,13 @@ from cnmhe.contextual._baselines import (
     random_order,
     selection_study,
 )
+from cnmhe.contextual._gain import expected_gain, expected_improvement, prior_first_pick
 from cnmhe.contextual._gp import GPConfig, GPPrediction, gp_predict, target_standardisation
 from cnmhe.contextual._selection import (
     ALPHA_MODES,
+    DEFAULT_SELECTOR,
+    FIRST_PICKS,
+    SELECTORS,
     SENSES,
     SelectionConfig,
     SelectionTrace,
@@ -39,12 +44,22 @@ from cnmhe.contextual._space import (
     pairwise_distances,
 )
 from cnmhe.contextual._table import PerformanceTable, plot_table
+from cnmhe.contextual._transfer import (
+    TRANSFER_MAX_CONTEXTS,
+    TransferConfig,
+    TransferFit,
+    fit_transfer,
+    predict_rows,
+)
 
 __all__ = [
-    "ALPHA_MODES", "ALPHA_PAPER", "BETA_PAPER", "DIRECTIONS", "EMBEDDINGS", "LEVELS",
-    "MAX_CONTEXTS", "SENSES", "UNTRAINED_LOSS", "ContextSpace", "GPConfig", "GPPrediction",
-    "PerformanceTable", "SelectionConfig", "SelectionTrace", "StudyResult", "acquisition_loss",
-    "acquisition_performance", "brute_force", "budget_trace", "coverage_loss", "fit_alpha",
-    "gp_predict", "kmedian_greedy", "observed_best_loss", "oracle_greedy", "pairwise_distances",
-    "plot_table", "random_order", "select_contexts", "selection_study", "target_standardisation",
+    "ALPHA_MODES", "ALPHA_PAPER", "BETA_PAPER", "DEFAULT_SELECTOR", "DIRECTIONS", "EMBEDDINGS",
+    "FIRST_PICKS", "LEVELS", "MAX_CONTEXTS", "SELECTORS", "SENSES", "TRANSFER_MAX_CONTEXTS",
+    "UNTRAINED_LOSS", "ContextSpace", "GPConfig", "GPPrediction", "PerformanceTable",
+    "SelectionConfig", "SelectionTrace", "StudyResult", "TransferConfig", "TransferFit",
+    "acquisition_loss", "acquisition_performance", "brute_force", "budget_trace", "coverage_loss",
+    "expected_gain", "expected_improvement", "fit_alpha", "fit_transfer", "gp_predict",
+    "kmedian_greedy", "observed_best_loss", "oracle_greedy", "pairwise_distances", "plot_table",
+    "predict_rows", "prior_first_pick", "random_order", "select_contexts", "selection_study",
+    "target_standardisation",
 ]

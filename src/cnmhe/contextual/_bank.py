@@ -2,7 +2,8 @@
 
     BANK/
       manifest.json   format, models in selection order (context, file, sha256), the selection
-                      trace (acquisition values and GP posterior at each step), notes
+                      trace (acquisition values and GP posterior at each step), the selector
+                      and its options (SelectionConfig.as_dict), notes
       V.json, V.csv   the performance table (models x contexts)
       models/<context>.cnmhe
 
@@ -47,8 +48,10 @@ class ModelBank:
 
 
 def write_manifest(root: str | Path, contexts: list[str], *, table: PerformanceTable | None = None,
-                   selection: dict | None = None, notes: dict | None = None, **extra) -> Path:
-    """Write manifest.json (and V.json / V.csv) for the models already in root/models."""
+                   selection: dict | None = None, notes: dict | None = None,
+                   selector: dict | None = None, **extra) -> Path:
+    """Write manifest.json (and V.json / V.csv) for the models already in root/models;
+    `selector` records which rule picked them (e.g. {"selector": "transfer", ...})."""
     root = Path(root)
     entries = []
     for c in contexts:
@@ -60,7 +63,8 @@ def write_manifest(root: str | Path, contexts: list[str], *, table: PerformanceT
         table.save(root / "V.json")
         table.save(root / "V.csv")
     manifest = {"format": BANK_FORMAT, "models": entries, "selection": selection or {},
-                "notes": notes or {}, "has_table": table is not None, **extra}
+                "selector": selector or {}, "notes": notes or {}, "has_table": table is not None,
+                **extra}
     path = root / "manifest.json"
     atomic_write_text(path, json.dumps(manifest, indent=1, default=_jsonable))
     return path

@@ -101,9 +101,10 @@ class StudyResult:
 
     Attributes:
         ks: (b,) budgets.
-        traces: method -> (b,) coverage loss; methods: gp_paper, gp_fitted, random_mean,
-            random_p5, random_p95, kmedian, oracle_greedy, brute_force.
-        orders: method -> full pick order (gp_paper, gp_fitted, kmedian, oracle_greedy).
+        traces: method -> (b,) coverage loss; methods: gp_paper, gp_fitted, transfer,
+            random_mean, random_p5, random_p95, kmedian, oracle_greedy, brute_force.
+        orders: method -> full pick order (gp_paper, gp_fitted, transfer, kmedian,
+            oracle_greedy).
     """
 
     ks: tuple[int, ...]
@@ -123,7 +124,8 @@ class StudyResult:
 def selection_study(V: Float[np.ndarray, "n n"], space: ContextSpace, ks: Sequence[int],
                     n_random: int = 200, seed: int = 0,
                     config: SelectionConfig = SelectionConfig()) -> StudyResult:
-    """Compare the GP rule (paper and fitted alpha) with the baselines on a full loss table.
+    """Compare the selectors (paper and fitted alpha, Eq. 7; the transfer model) with the
+    baselines on a full loss table.
 
     Args:
         V: (n, n) loss table, V[i, c'] = loss of the model trained on context i on context c'.
@@ -131,7 +133,8 @@ def selection_study(V: Float[np.ndarray, "n n"], space: ContextSpace, ks: Sequen
         ks: budgets to report, each in 1..n.
         n_random: number of random orders (their mean and 5-95 % band are reported).
         seed: seed of the random orders.
-        config: base SelectionConfig; its alpha_mode is overridden per GP variant.
+        config: base SelectionConfig of the Eq. 7 variants (alpha_mode overridden); the
+            transfer selector runs with SelectionConfig.from_selector("transfer").
     """
     V = _table(V)
     n = space.n
@@ -148,6 +151,8 @@ def selection_study(V: Float[np.ndarray, "n n"], space: ContextSpace, ks: Sequen
     for mode in ("paper", "fitted"):
         cfg = replace(config, alpha_mode=mode, sense="loss")
         orders[f"gp_{mode}"] = select_contexts(space, K, lambda i: V[i], cfg).order
+    transfer = SelectionConfig.from_selector("transfer")
+    orders["transfer"] = select_contexts(space, K, lambda i: V[i], transfer).order
     orders["kmedian"] = kmedian_greedy(space.embedding, K)
     orders["oracle_greedy"] = oracle_greedy(V, K)
     traces = {name: budget_trace(V, order)[at] for name, order in orders.items()}

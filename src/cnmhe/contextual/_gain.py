@@ -28,11 +28,13 @@ def expected_improvement(mu, sigma, best) -> np.ndarray:
     """E[(best - V)_+] for V ~ N(mu, sigma^2), elementwise (broadcast); sigma = 0 gives
     (best - mu)_+, best = +inf gives +inf."""
     mu, sigma, best = np.broadcast_arrays(*(np.asarray(a, float) for a in (mu, sigma, best)))
+    shape = mu.shape
+    mu, sigma, best = (a.reshape(-1) for a in (mu, sigma, best))
     out = np.maximum(best - mu, 0.0)
     pos = (sigma > 0) & np.isfinite(best)
     u = (best[pos] - mu[pos]) / sigma[pos]
     out[pos] = (best[pos] - mu[pos]) * ndtr(u) + sigma[pos] * np.exp(-0.5 * u**2) / _SQRT_2PI
-    return out
+    return out.reshape(shape)
 
 
 def expected_gain(mu: Float[np.ndarray, "m n"], sigma: Float[np.ndarray, "m n"],

@@ -222,7 +222,8 @@ def select_contexts(space: ContextSpace, budget: int,
             losses = sign * np.stack(rows)
             fit = fit_transfer(losses, order, emb, config.transfer, start=theta)
             theta = fit.log_theta
-            pred_mu, pred_sigma = predict_rows(fit, np.arange(n), emb)
+            # the measurement noise of V is no gain: rank by the smooth part of each entry
+            pred_mu, pred_sigma = predict_rows(fit, np.arange(n), emb, noise=False)
             acq = expected_gain(pred_mu, pred_sigma, losses.min(axis=0), config.transfer.kappa)
             mu, sigma = sign * np.diag(pred_mu), np.diag(pred_sigma)
             alpha, best = fit.alpha, sign * losses.min(axis=0)

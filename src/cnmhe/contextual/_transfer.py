@@ -6,8 +6,10 @@ yields n observations, not one. This model uses all of them:
 
     V(c, c') = b0 + alpha ||c - c'|| + a(c) + b(c') + g(c' - c) + eps,
 
-    b0, alpha   the mean: intercept and the generalisation-gap slope of Eq. 6 (flat prior,
-                generalised least squares, so alpha is fitted, not fixed at the paper's 1e-3);
+    b0          the intercept (flat prior, generalised least squares);
+    alpha       the generalisation-gap slope of Eq. 6, a random effect alpha ~ N(0, s_alpha^2)
+                (covariance s_alpha^2 ||c1 - c1'|| ||c2 - c2'||): fitted to the rows, not fixed
+                at the paper's 1e-3, and uncertain while few rows exist;
     a(c)        how good a model trained on c is overall (RBF, scale s_a, length l_a);
     b(c')       how hard context c' is for every model (RBF, s_b, l_b): shared by all rows, so
                 it is learned from the first row and no longer confuses the own-context values;
@@ -15,8 +17,8 @@ yields n observations, not one. This model uses all of them:
                 length per dimension, s_g, l_g): anisotropy and curvature that ||c - c'|| misses;
     eps         independent noise (s_n).
 
-Hyper-parameters (the log of s_a, l_a, s_b, l_b, s_g, l_g..., s_n) are fitted to the observed
-rows by maximising the restricted marginal likelihood (REML: b0 and alpha integrated out under a
+Hyper-parameters (the log of s_a, l_a, s_b, l_b, s_g, l_g..., s_alpha, s_n) are fitted to the
+observed rows by maximising the restricted marginal likelihood (REML: b0 integrated out under a
 flat prior) plus a weak log-normal prior, with analytic gradients. The targets are standardised
 by the observed mean and std (floored like the diagonal GP's, see GPConfig). Prediction is
 universal kriging: the mean's coefficient uncertainty enters the predictive variance.
@@ -40,8 +42,11 @@ TRANSFER_MAX_CONTEXTS = 200  # k n pairs enter one Cholesky: keep k n in the low
 
 # Prior medians and log-spreads of the hyper-parameters, in standardised target units and
 # embedding units (contexts in [0, 1]^d). Weak: they only matter while a handful of rows exist.
-_PRIOR_SCALE = (0.5, 1.0)  # s_a, s_b, s_g
+_PRIOR_A = (None, 0.5)  # s_a: median from TransferConfig.quality_prior, log-spread
+_PRIOR_B = (0.5, 1.0)  # s_b
+_PRIOR_G = (0.5, 1.0)  # s_g
 _PRIOR_LENGTH = (0.5, 0.75)  # l_a, l_b, l_g per dimension
+_PRIOR_SLOPE = (0.5, 1.0)  # s_alpha: prior std of the slope alpha, per embedding unit
 _PRIOR_NOISE = (0.05, 1.5)  # s_n
 _BOUNDS_SCALE = (1e-3, 10.0)
 _BOUNDS_LENGTH = (0.05, 5.0)
@@ -57,19 +62,24 @@ class TransferConfig:
             before the expectation (0 = the plain expected gain, which already rewards
             uncertainty; the role of beta in Eq. 7).
         std_floor: relative floor of the target scale, as GPConfig.std_floor.
+        quality_prior: prior median of s_a, how much a model's overall loss varies with the
+            context it was trained on, as a fraction of the mean loss (0.1: the assumption
+            GPConfig.std_floor makes for the own-context losses). One row cannot measure it.
         restarts: extra optimiser starts beside the prior medians and the previous fit.
     """
 
     kappa: float = 0.0
     std_floor: float = 0.1
+    quality_prior: float = 0.1
     restarts: int = 1
 
     def __post_init__(self):
-        for name in ("kappa", "std_floor"):
+        for name in ("kappa", "std_floor", "quality_prior"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"TransferConfig.{name} must be a finite number >= 0, got "
-                                 f"{value!r}")
+            low = 0.0 if name == "kappa" else 1e-12  # the other two scale a log-normal prior
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= low):
+                raise ValueError(f"TransferConfig.{name} must be a finite number "
+                                 f"{'>= 0' if low == 0 else '> 0'}, got {value!r}")
         if isinstance(self.restarts, bool) or not isinstance(self.restarts, int) \
                 or self.restarts < 0:
             raise ValueError(f"TransferConfig.restarts must be an integer >= 0, got "
@@ -80,12 +90,12 @@ class TransferFit(NamedTuple):
     """A fitted pair GP (standardised units inside; `predict_rows` returns loss units).
 
     Attributes:
-        log_theta: (6 + d,) log of s_a, l_a, s_b, l_b, s_g, l_g (d of them), s_n.
-        coef: (2,) b0 and alpha of the mean, standardised units.
+        log_theta: (7 + d,) log of s_a, l_a, s_b, l_b, s_g, l_g (d of them), s_alpha, s_n.
+        coef: (1,) b0 of the mean, standardised units.
         mean, scale: target standardisation y_std = (V - mean) / scale.
         x, z: (N, d) training and evaluation contexts of the N observed pairs.
         chol: Cholesky factor of the (N, N) covariance; resid: K^-1 (y - H coef), (N,).
-        kinv_h: (N, 2) K^-1 H; a_inv: (2, 2) (H^T K^-1 H)^-1.
+        kinv_h: (N, 1) K^-1 H; a_inv: (1, 1) (H^T K^-1 H)^-1.
         nll: negative log restricted likelihood plus prior at the optimum.
     """
 
@@ -103,25 +113,31 @@ class TransferFit(NamedTuple):
 
     @property
     def alpha(self) -> float:
-        """The fitted generalisation-gap slope of Eq. 6, loss units per embedding unit."""
-        return float(self.coef[1] * self.scale)
+        """Posterior mean of the generalisation-gap slope of Eq. 6, loss units per embedding
+        unit."""
+        s_alpha2 = math.exp(2 * self.log_theta[-2])
+        dist = np.linalg.norm(self.z - self.x, axis=1)
+        return float(s_alpha2 * (dist @ self.resid) * self.scale)
 
 
-def _prior(d: int) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float]]]:
-    """(medians of log theta, log spreads, bounds) in the layout of TransferFit.log_theta."""
-    s, ls = _PRIOR_SCALE
+def _prior(d: int, s_a: float
+           ) -> tuple[np.ndarray, np.ndarray, list[tuple[float, float]]]:
+    """(medians of log theta, log spreads, bounds) in the layout of TransferFit.log_theta;
+    `s_a` the median of the model-quality scale (standardised units)."""
     ell, lls = _PRIOR_LENGTH
-    med = [s, ell, s, ell, s, *([ell] * d), _PRIOR_NOISE[0]]
-    spread = [ls, lls, ls, lls, ls, *([lls] * d), _PRIOR_NOISE[1]]
+    med = [s_a, ell, _PRIOR_B[0], ell, _PRIOR_G[0], *([ell] * d), _PRIOR_SLOPE[0],
+           _PRIOR_NOISE[0]]
+    spread = [_PRIOR_A[1], lls, _PRIOR_B[1], lls, _PRIOR_G[1], *([lls] * d), _PRIOR_SLOPE[1],
+              _PRIOR_NOISE[1]]
     bounds = ([_BOUNDS_SCALE, _BOUNDS_LENGTH] * 2 + [_BOUNDS_SCALE]
-              + [_BOUNDS_LENGTH] * d + [_BOUNDS_NOISE])
+              + [_BOUNDS_LENGTH] * d + [_BOUNDS_SCALE, _BOUNDS_NOISE])
     logb = [(math.log(lo), math.log(hi)) for lo, hi in bounds]
     return np.log(med), np.asarray(spread, float), logb
 
 
 def _basis(x: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """(N, 2) the mean's basis [1, ||c - c'||] (Eq. 6)."""
-    return np.stack([np.ones(len(x)), np.linalg.norm(z - x, axis=1)], axis=1)
+    """(N, 1) the mean's basis: the intercept b0 (flat prior)."""
+    return np.ones((len(x), 1))
 
 
 def _sq(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -129,29 +145,32 @@ def _sq(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return (u[:, None, :] - v[None, :, :]) ** 2
 
 
-def _geometry(x, z, x2, z2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Squared distances between pairs: training contexts (N, M), evaluation contexts (N, M)
-    and displacements c' - c per dimension (N, M, d)."""
-    return _sq(x, x2).sum(-1), _sq(z, z2).sum(-1), _sq(z - x, z2 - x2)
+def _geometry(x, z, x2, z2) -> tuple[np.ndarray, ...]:
+    """Squared distances between pairs: training contexts (N, M), evaluation contexts (N, M),
+    displacements c' - c per dimension (N, M, d); and the products of the pairs' Eq. 6
+    distances ||c - c'|| (N, M)."""
+    dd = np.outer(np.linalg.norm(z - x, axis=1), np.linalg.norm(z2 - x2, axis=1))
+    return _sq(x, x2).sum(-1), _sq(z, z2).sum(-1), _sq(z - x, z2 - x2), dd
 
 
 def _cov(log_theta: np.ndarray, geometry, grad: bool = False):
     """Covariance between two sets of pairs (from their `_geometry`) without the noise; with
     grad also the list of its derivatives by each log hyper-parameter except the noise's."""
-    da, db, dg = geometry
+    da, db, dg, dd = geometry
     d = dg.shape[-1]
     th = np.exp(log_theta)
     s_a, l_a, s_b, l_b, s_g = th[:5]
-    l_g = th[5:5 + d]
+    l_g, s_alpha = th[5:5 + d], th[5 + d]
     ka = s_a**2 * np.exp(-0.5 * da / l_a**2)
     kb = s_b**2 * np.exp(-0.5 * db / l_b**2)
     kg = s_g**2 * np.exp(-0.5 * (dg @ (1.0 / l_g**2)))
-    total = ka + kb + kg
+    kl = s_alpha**2 * dd  # alpha ~ N(0, s_alpha^2): the slope of Eq. 6 as a random effect
+    total = ka + kb + kg + kl
     if not grad:
         return total
     parts = [2 * ka, ka * da / l_a**2, 2 * kb, kb * db / l_b**2, 2 * kg]
     parts += [kg * dg[..., m] / l_g[m] ** 2 for m in range(d)]
-    return total, parts
+    return total, [*parts, 2 * kl]
 
 
 def _nll(log_theta, geometry, y, H, mu0, sd0):
@@ -225,7 +244,10 @@ def _fit(rows, trained, embedding, config: TransferConfig, start) -> TransferFit
     scale = max(float(np.std(v)), config.std_floor * float(np.mean(np.abs(v))), 1e-12)
     y = (v - mean) / scale
     H = _basis(x, z)
-    mu0, sd0, bounds = _prior(d)
+    # the model-quality scale s_a is not identified by one row: its prior median is a stated
+    # fraction of the loss level, in standardised units
+    s_a = max(config.quality_prior * float(np.mean(np.abs(v))) / scale, _BOUNDS_SCALE[0])
+    mu0, sd0, bounds = _prior(d, s_a)
     geo = _geometry(x, z, x, z)
     starts = [mu0]
     if start is not None and np.shape(start) == mu0.shape:
@@ -242,7 +264,7 @@ def _fit(rows, trained, embedding, config: TransferConfig, start) -> TransferFit
     K = _cov(th, geo) + (math.exp(2 * th[-1]) + 1e-8) * np.eye(len(y))
     c = cho_factor(K, lower=True)
     kinv_h = cho_solve(c, H)
-    a_inv = np.linalg.inv(H.T @ kinv_h + 1e-10 * np.eye(2))
+    a_inv = np.linalg.inv(H.T @ kinv_h + 1e-10 * np.eye(H.shape[1]))
     coef = a_inv @ (H.T @ cho_solve(c, y))
     resid = cho_solve(c, y - H @ coef)
     return TransferFit(th, coef, mean, scale, x, z, c, resid, kinv_h, a_inv, float(best.fun))
@@ -276,7 +298,9 @@ def _predict(fit: TransferFit, candidates, embedding, noise: bool):
     hq = _basis(xq, zq)
     mu = hq @ fit.coef + kq @ fit.resid
     kinv_kq = cho_solve(fit.chol, kq.T)  # (N, m n)
-    prior = float(np.sum(np.exp(2 * th[[0, 2, 4]])))  # RBF terms: k(p, p) = s^2
+    # k(p, p): s^2 of each RBF term plus s_alpha^2 ||c - c'||^2 of the slope
+    prior = float(np.sum(np.exp(2 * th[[0, 2, 4]]))) + math.exp(2 * th[-2]) * np.sum(
+        (zq - xq) ** 2, axis=1)
     if noise:
         prior += math.exp(2 * th[-1])
     r = hq - kq @ fit.kinv_h  # (m n, 2): the mean-coefficient part of universal kriging

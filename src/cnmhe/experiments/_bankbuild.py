@@ -55,6 +55,7 @@ def build_bank(root: str | Path, budget: int, train_config: dict, *, full: bool 
     root = Path(root)
     contexts = list(contexts or CONTEXT_NAMES)
     space = ContextSpace.paper(contexts=[context_by_name(c) for c in contexts])
+    selection = selection or SelectionConfig()  # the paper's rule unless `cnmhe select` says
     say = progress or (lambda msg: None)
     if not 1 <= budget <= space.n:
         raise ValueError(f"--budget {budget} must lie in 1..{space.n} (the number of contexts)")
@@ -86,7 +87,7 @@ def build_bank(root: str | Path, budget: int, train_config: dict, *, full: bool 
             rows[name] = {k: v[0] for k, v in ev["arrays"].items()}
             return rows[name][metric]
 
-        trace = select_contexts(space, budget, train_and_evaluate, selection or SelectionConfig())
+        trace = select_contexts(space, budget, train_and_evaluate, selection)
         order = [space.names[i] for i in trace.order]
         sel["gp"] = _trace_dict(trace, space)
         arrays = {k: np.stack([rows[n][k] for n in order]) for k in rows[order[0]]}
@@ -96,7 +97,8 @@ def build_bank(root: str | Path, budget: int, train_config: dict, *, full: bool 
               "true_winds": sum((e["true_winds"] for e in evs), [])}
     rec = fitted_recognizer(ev)
     other = {k: np.asarray(v).tolist() for k, v in ev["arrays"].items()}
-    write_manifest(root, order, table=V, selection=sel, budget=int(budget), full=bool(full),
+    write_manifest(root, order, table=V, selection=sel, selector=selection.as_dict(),
+                   budget=int(budget), full=bool(full),
                    recognizer={"prototypes": np.asarray(rec.prototypes).tolist()},
                    training=train_config, metrics=other, command=command)
     from cnmhe.contextual import plot_table

@@ -121,14 +121,16 @@ def select_from_logs(ls: LogSet, budget: int, out: str | Path, cfg: TrainConfig,
         path = _save(out, ctx, _train(ls, ctx, cfg, progress), ls)
         return rmse_by_context(ls, model_estimator(path, ls.vehicle)[1])[0]
 
-    trace = select_contexts(space, budget, train_and_evaluate, selection or SelectionConfig())
+    selection = selection or SelectionConfig()  # the paper's rule unless `cnmhe select` says
+    trace = select_contexts(space, budget, train_and_evaluate, selection)
     order = list(trace.names)
     V = PerformanceTable(trace.rows, order, space.names, metric="force_rmse_n", seeds=(),
                          command=command, notes="force RMSE on the validation logs (replay)")
     protos = log_prototypes(ls)
     sel = {"gp": {"order": [int(i) for i in trace.order], "names": order,
                   "acquisition": np.nan_to_num(trace.acquisition, nan=-1.0).tolist()}}
-    write_manifest(out, order, table=V, selection=sel, budget=int(budget), full=False,
+    write_manifest(out, order, table=V, selection=sel, selector=selection.as_dict(),
+                   budget=int(budget), full=False,
                    source="logs", space_contexts=list(space.names),
                    recognizer={"prototypes": protos.tolist(), "contexts": list(space.names),
                                "drag": drag_coefficient(ls.vehicle).tolist()},

@@ -1,5 +1,6 @@
-"""selection.png (the GP's view at every step of Algorithm 1) and budget.png (coverage loss
-against the budget K, GP rule against the baselines) from the contextual layer's results."""
+"""selection.png (the selector's view at every step of Algorithm 1) and budget.png (coverage
+loss against the budget K, every selector against random, k-median, oracle greedy and brute
+force) from the contextual layer's results."""
 
 from __future__ import annotations
 
@@ -26,9 +27,9 @@ def _default_names(n: int) -> list[str]:
 
 
 def plot_selection(trace, path: str | os.PathLike, names=None) -> Path:
-    """One row per selection step: left the GP posterior mu +- sigma of the loss over all
-    contexts (crosses: the trained models' own losses), right the acquisition (Eq. 7); the
-    context picked at that step in red.
+    """One row per selection step: left the posterior mu +- sigma of each context's own loss
+    (crosses: the trained models' own losses), right the acquisition (Eq. 7, or the transfer
+    selector's expected coverage gain); the context picked at that step in red.
 
     Args:
         trace: a cnmhe.contextual.SelectionTrace.
@@ -51,7 +52,9 @@ def plot_selection(trace, path: str | os.PathLike, names=None) -> Path:
         right = fig.add_subplot(K, 2, 2 * k + 2)
         if k == 0 or not np.any(np.isfinite(trace.mu[k])):
             for ax in (left, right):
-                ax.text(0.5, 0.5, f"step 1: centre pick {labels[pick]} (no model yet: no "
+                rule = "centre" if getattr(trace.config, "first", "centre") == "centre" \
+                    else "1-median"
+                ax.text(0.5, 0.5, f"step 1: {rule} pick {labels[pick]} (no model yet: no "
                         "posterior, no acquisition)", ha="center", va="center",
                         transform=ax.transAxes, fontsize=8)
                 ax.set_yticks([])
@@ -78,13 +81,15 @@ def plot_selection(trace, path: str | os.PathLike, names=None) -> Path:
             ax.tick_params(axis="y", labelsize=6)
             ax.grid(alpha=0.3)
         left.set_title(f"step {k + 1}: picked {labels[pick]}", fontsize=8, loc="left")
-    fig.suptitle("GP context selection: posterior (left) and acquisition (right) per step",
-                 fontsize=10)
+    selector = getattr(trace.config, "selector", "paper")
+    fig.suptitle(f"Context selection ({selector}): posterior (left) and acquisition (right) "
+                 "per step", fontsize=10)
     return save_figure(fig, path)
 
 
-_BUDGET_LINES = (("gp_paper", "GP rule, paper alpha", "tab:red", "-o"),
-                 ("gp_fitted", "GP rule, fitted alpha", "tab:purple", "-s"),
+_BUDGET_LINES = (("gp_paper", "Eq. 7, paper alpha (paper)", "tab:red", "-o"),
+                 ("gp_fitted", "Eq. 7, fitted alpha (fitted)", "tab:purple", "-s"),
+                 ("transfer", "transfer model, expected gain (transfer)", "tab:orange", "-v"),
                  ("kmedian", "k-median (embedding only)", "tab:brown", "-^"),
                  ("oracle_greedy", "oracle greedy (full V)", "tab:green", "-D"),
                  ("brute_force", "brute force (best subset)", "k", "--"))
@@ -93,7 +98,9 @@ _BUDGET_LINES = (("gp_paper", "GP rule, paper alpha", "tab:red", "-o"),
 def plot_budget(study, path: str | os.PathLike, ylabel: str = "mean coverage loss (Eq. 5)"
                 ) -> Path:
     """Coverage loss after K picks (Eq. 5: mean over contexts of the best trained model) for
-    each budget in study.ks, from a cnmhe.contextual.StudyResult."""
+    each budget in study.ks, from a cnmhe.contextual.StudyResult: every selector of `cnmhe
+    select --selector` against random (mean and 5-95 % band), k-median, oracle greedy and brute
+    force."""
     ks = np.asarray(study.ks)
     tr = study.traces
     fig = new_figure((7, 4))
