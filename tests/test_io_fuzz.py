@@ -167,7 +167,7 @@ def tables(draw):
     if draw(st.booleans()):
         mutate_meta(draw, meta)
     fmt = draw(st.sampled_from(["parquet", "csv"]))
-    meta_form = draw(st.sampled_from(["ok", "ok", "ok", "missing", "not json", "list"]))
+    meta_form = draw(st.sampled_from(["ok"] * 5 + ["missing", "not json", "list"]))
     return cols, meta, fmt, meta_form
 
 
