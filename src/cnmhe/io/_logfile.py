@@ -128,7 +128,7 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
     elif pd.api.types.is_numeric_dtype(values):
         num, bad = values.to_numpy(float), np.zeros(len(values), bool)
     else:
-        num = pd.to_numeric(values, errors="coerce").to_numpy(float)
+        num = np.array(pd.to_numeric(values, errors="coerce"), float)  # a writable copy
         num[values.map(lambda v: isinstance(v, bool | np.bool_)).to_numpy(bool)] = np.nan
         # A text cell becomes NaN under coercion; report it instead of silently dropping it.
         bad = np.isnan(num) & values.notna().to_numpy()
