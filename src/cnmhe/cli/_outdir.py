@@ -133,8 +133,7 @@ def output_folder(out: str | os.PathLike, mode: Mode, *, force: bool = False,
     lock = _acquire(out, command)
     staging = None
     try:
-        if mode == "update":
-            out.mkdir(parents=True, exist_ok=True)
+        if mode == "update":  # the command makes OUT when it first writes there
             yield out
             return
         staging = out.parent / f".{out.name}.staging-{os.getpid()}"
