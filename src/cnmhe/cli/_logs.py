@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from cnmhe.cli._app import _fail, _progress, app, console
+from cnmhe.cli._app import _fail, _progress, _warn, app, console, err_console
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
 
@@ -109,9 +109,9 @@ def replay(
     except (ValueError, FileNotFoundError) as exc:
         _fail(str(exc))
     for w in caught:
-        console.print(f"[yellow]warning:[/] {w.message}")
+        _warn(str(w.message))
     t0 = time.perf_counter()
-    with console.status(f"replaying {len(paths)} log(s) through {', '.join(ests)} "
+    with err_console.status(f"replaying {len(paths)} log(s) through {', '.join(ests)} "
                         "(the first run compiles)"), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the replay's warnings are in the result, printed below
         with _claim(out, "replace", force) as dest:
@@ -142,10 +142,10 @@ def replay(
     console.print(t)
     for f in result.flights:
         for w in f["warnings"]:
-            console.print(f"[yellow]{f['name']}:[/] {w}")
+            err_console.print(f"[yellow]{f['name']}:[/] {w}")
         if f["trained_on_by"]:
-            console.print(f"[yellow]{f['name']}:[/] {', '.join(f['trained_on_by'])} was trained "
-                          "on this log: its RMSE here is in-sample")
+            err_console.print(f"[yellow]{f['name']}:[/] {', '.join(f['trained_on_by'])} was "
+                              "trained on this log: its RMSE here is in-sample")
     console.print(f"wrote {out}/summary.json, summary.md, rmse.png and {len(result.flights)} "
                   "estimate file(s)")
 
@@ -168,10 +168,10 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=No
     except (LogValidationError, ValueError) as exc:
         _fail(str(exc))
     for w in caught:
-        console.print(f"[yellow]warning:[/] {w.message}")
+        _warn(str(w.message))
     for c in ls.shared:
-        console.print(f"[yellow]note:[/] context {c!r} has too few logs to hold one out: its "
-                      "logs serve for training and validation")
+        err_console.print(f"[yellow]note:[/] context {c!r} has too few logs to hold one out: "
+                          "its logs serve for training and validation")
     return ls
 
 
@@ -240,7 +240,7 @@ def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: in
             res = select_from_logs(ls, budget, out, cfg, selection=selection,
                                    command=" ".join(["cnmhe", *sys.argv[1:]]),
                                    progress=lambda m, d, n: bar.update(task, description=m),
-                                   say=lambda m: console.log(m))
+                                   say=lambda m: bar.console.log(m))
         except ValueError as exc:
             _fail(str(exc))
     console.print(f"GP picks (K={budget}) over {len(ls.contexts)} contexts: {res['picks']} "
