@@ -135,7 +135,7 @@ def test_latency_warning_names_the_link_and_the_design_latency():
     assert "downlink 0.12 s" in w and "uplink" not in w
 
 
-N_FRAMES = 100  # 2 s of a hover: one chunk, one compile for every flight of this module
+N_FRAMES, CHUNK = 100, 50  # 2 s of a hover in two chunks: one compile for every flight here
 
 
 @pytest.fixture(scope="module")
@@ -156,9 +156,13 @@ def _cfg(latency_frames, loss):
 
 def test_two_latencies_and_losses_share_one_compile_and_match_the_static_link(hover, monkeypatch):
     est = base_method().estimator
-    a = simulate(_cfg(1, 0.0), est, hover, sim_key(3), chunk_frames=N_FRAMES)
+    start = _compiled()
+    a = simulate(_cfg(1, 0.0), est, hover, sim_key(3), chunk_frames=CHUNK)
     compiled = _compiled()
-    b = simulate(_cfg(4, 0.3), est, hover, sim_key(3), chunk_frames=N_FRAMES)
+    # two chunks, one program for the chunk (a weakly typed initial carry used to compile the
+    # second chunk again)
+    assert all(c - s <= 1 for c, s in zip(compiled, start, strict=True))
+    b = simulate(_cfg(4, 0.3), est, hover, sim_key(3), chunk_frames=CHUNK)
     assert _compiled() == compiled  # a new latency and a new loss: no new compile
     assert not np.array_equal(a.p_w, b.p_w)  # the latency and the loss did change the flight
     np.testing.assert_array_equal(b.downlink_ok[:4], False)  # nothing arrives before frame 4
@@ -168,7 +172,7 @@ def test_two_latencies_and_losses_share_one_compile_and_match_the_static_link(ho
     monkeypatch.setattr(closed_loop, "link_step", static_link_step)
     old_link = StaticLinkConfig(latency_frames=4, loss_prob=0.3)
     old_cfg = eqx.tree_at(lambda c: (c.uplink, c.downlink), _cfg(4, 0.3), (old_link, old_link))
-    old = simulate(old_cfg, est, hover, sim_key(3), chunk_frames=N_FRAMES)
+    old = simulate(old_cfg, est, hover, sim_key(3), chunk_frames=CHUNK)
     for name, x, y in zip(b._fields, b, old, strict=True):
         np.testing.assert_array_equal(x, y, err_msg=name)
 
@@ -183,3 +187,24 @@ def test_a_flight_beyond_the_design_latency_is_flagged_in_its_metrics(hover):
     ok = fly(m, hover, seed=0, cfg=_cfg(1, 0.0)).metrics
     assert ok["latency_beyond_design"] is False and ok["warnings"] == []
     assert _compiled() == compiled  # 1 s and 20 ms: one compiled loop
+
+
+def test_cli_fly_warns_about_a_1_s_latency_and_records_it(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cnmhe.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "late"
+    r = runner.invoke(app, ["fly", "--env", "2", "--trajectory", "hover", "--latency", "1.0",
+                            "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "warning:" in r.output and "uplink 1.00 s, downlink 1.00 s is beyond the 0.1 s" \
+        in " ".join(r.output.split())
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["latency_beyond_design"] is True and m["downlink_latency_frames"] == 50
+    assert "beyond the 0.1 s" in m["warnings"][0]
+    r = runner.invoke(app, ["fly", "--latency", "1.5", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "max_latency_frames = 64 (1.28 s)" in " ".join(r.output.split())

@@ -13,7 +13,7 @@ from cnmhe.experiments._resolve import resolve_method
 from cnmhe.sim import environment_scenario
 from cnmhe.world import environment
 
-N_FRAMES = 250  # 5 s of the figure-8 in environment 3: one chunk of `simulate`
+N_FRAMES = 300  # 6 s of the figure-8 in environment 3: two chunks of `simulate`
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def test_every_loss_and_latency_flies_without_crash_or_nan(sweep):
     for r in sweep:
         assert r["all_finite"], r
         assert not r["crashed"] and np.isfinite(r["rmse_ape"]) and r["rmse_ape"] > 0, r
-        # the link lost what it was asked to (250 draws: binomial std <= 0.032)
+        # the link lost what it was asked to (300 draws: binomial std <= 0.029)
         assert r["downlink_loss"] == pytest.approx(r["loss_prob"], abs=0.1), r
         assert r["uplink_loss"] == pytest.approx(r["loss_prob"], abs=0.1), r
     # 0.2 s each way is beyond the 0.1 s design latency: flagged
@@ -39,7 +39,8 @@ def test_every_loss_and_latency_flies_without_crash_or_nan(sweep):
 
 def test_one_compile_serves_every_loss_and_latency(sweep):
     assert [r["new_programs"] for r in sweep[1:]] == [0] * 7
-    assert sweep[0]["new_programs"] <= 2  # init and chunk, unless an earlier test compiled them
+    # init and chunk (not a second chunk program), unless an earlier test compiled them
+    assert sweep[0]["new_programs"] <= 2
 
 
 def test_the_sweep_table_shows_every_flight(sweep):

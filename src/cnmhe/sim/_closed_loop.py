@@ -135,16 +135,17 @@ def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> Loop
     """The state of a flight before its first frame: on the ground at sc.p0, rotors idle."""
     p = cfg.params
     k_gust, k_run = jax.random.split(key)
-    plant0 = hover_state(p, sc.p0)._replace(rotor_speed=jnp.full(4, p.omega_min))
+    # Explicit dtypes, no weak types: a weakly typed leaf here comes back strongly typed from
+    # the first chunk, and `simulate` compiled the chunk a second time for the second chunk.
+    zero = jnp.zeros((), dtype=float)
+    plant0 = hover_state(p, sc.p0)._replace(rotor_speed=jnp.full(4, p.omega_min, dtype=float))
     nav0 = NavState(plant0.p_w, plant0.v_w, plant0.q_wb, plant0.omega_b)
     on0 = _Onboard(plant0, sensors_init(cfg.sensors, plant0), ekf_init(cfg.ekf, nav0),
-                   gust_init(sc.field, k_gust), jnp.asarray(0.0),
-                   jnp.asarray(False))
+                   gust_init(sc.field, k_gust), zero, jnp.asarray(False))
     zero3 = jnp.zeros(3)
     up0 = Uplink(_setpoint(sc, 0), zero3, zero3)
-    down0 = Downlink(nav0, jnp.asarray(0.0), zero3)
-    meas0 = DownlinkMeas(nav0.v_w, nav0.omega_b, nav0.q_wb, jnp.asarray(0.0), zero3,
-                         jnp.asarray(False))
+    down0 = Downlink(nav0, zero, zero3)
+    meas0 = DownlinkMeas(nav0.v_w, nav0.omega_b, nav0.q_wb, zero, zero3, jnp.asarray(False))
     return LoopCarry(on0, estimator.init(meas0), link_init(cfg.uplink, up0),
                      link_init(cfg.downlink, down0), down0, zero3, zero3, k_run)
 

@@ -66,6 +66,21 @@ def stack_estimators(estimators: list):
     return eqx.combine(stacked, static)
 
 
+def _strong(carry):
+    """The carry with every weakly typed array made strong (same dtype and values).
+
+    A chunk returns strongly typed leaves; if the carry going into the first chunk had a weak
+    one (an estimator's `init` writing jnp.asarray(0.0), say), the second chunk would not match
+    the first one's program and the chunk would compile twice.
+    """
+    def fix(x):
+        if isinstance(x, jax.Array) and getattr(x, "weak_type", False):
+            return jnp.asarray(x, dtype=x.dtype)
+        return x
+
+    return jax.tree.map(fix, carry)
+
+
 def _slice_refs(sc: Scenario, a: int, b: int, axis: int) -> Scenario:
     def cut(x):
         n = x.shape[axis]
@@ -112,7 +127,7 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         if per_flight_estimator:
             arrays, static = eqx.partition(estimator, eqx.is_array)
             estimator = eqx.combine(shard_batch(arrays), static)
-    carry = init(cfg, estimator, _slice_refs(sc, 0, chunk_frames, axis), key)
+    carry = _strong(init(cfg, estimator, _slice_refs(sc, 0, chunk_frames, axis), key))
     parts = []
     for a in range(0, n, chunk_frames):
         chunk = _slice_refs(sc, a, a + chunk_frames, axis)
