@@ -19,9 +19,18 @@ Score: gap closed at budget K = (random - selector) / (random - best), coverage 
 random is the exact mean over all K-subsets, best the brute-force optimum, so 0 = random, 1 =
 optimal, and the score is at most 1. Each cell of the table is the mean over problems with a 95 %
 bootstrap percentile interval (2,000 resamples of the problems). Problems whose gap is below 1e-9
-are left out of that K. Real tables (`--table`, a bank's V.json from `cnmhe select --full`: square,
-model i trained on context i, contexts of the paper's world) are scored the same way, one by one.
-JSON keys: config, selectors, groups (-> selector -> K -> mean, lo, hi, n), real (per table).
+are left out of that K. A second table gives each selector's paired difference to the paper's
+acquisition (paper/centre), problem by problem, with the same kind of interval.
+
+Selectors: paper, fitted, transfer (`cnmhe select --selector`), each with its first pick by the
+centre of the space or by the prior (the 1-median), after the slash; k-median on the embedding;
+the structure oracle (knows the table except J0 at untrained contexts: what a perfect transfer
+model could reach) and oracle greedy (knows the table) as references.
+
+Real tables (`--table`, a bank's V.json from `cnmhe select --full`: square, model i trained on
+context i, contexts of the paper's world) are scored the same way, one by one.
+JSON keys: config, selectors, groups (factor -> group -> selector -> K -> mean, lo, hi, n),
+paired_vs_paper, k3, real (per table), wall_s.
 """
 
 from __future__ import annotations
@@ -184,6 +193,23 @@ def summarise(results: list[dict], key, selectors, seed: int = 0) -> dict:
     return out
 
 
+def paired(results: list[dict], key, selectors, reference: str, seed: int = 1) -> dict:
+    """group -> selector -> K -> {mean, lo, hi, n} of (selector - reference) per problem."""
+    rng = np.random.default_rng(seed)
+    groups: dict = {}
+    for r in results:
+        groups.setdefault(key(r), []).append(r)
+    out = {}
+    for g, rs in sorted(groups.items()):
+        ref = np.array([r["gap"][reference] for r in rs])
+        out[g] = {name: {k: dict(zip(("mean", "lo", "hi", "n"),
+                                     _interval(np.array([r["gap"][name] for r in rs])[:, j]
+                                               - ref[:, j], rng), strict=True))
+                         for j, k in enumerate(KS)}
+                  for name in selectors if name != reference}
+    return out
+
+
 def _print(title: str, summary: dict, selectors) -> None:
     print(f"\n{title}: gap closed, mean [95 % bootstrap interval] over problems")
     head = " ".join(f"{'K=' + str(k):>17s}" for k in KS)
@@ -241,6 +267,10 @@ def main(argv=None) -> dict:
     others = {}
     for factor in ("smooth", "aniso", "noise", "layout"):
         others[factor] = summarise(results, lambda r, f=factor: f"{f} {r[f]}", selectors)
+    ref = "paper/centre"
+    diff = paired(results, lambda r: f"slope {r['slope']:g}", selectors, ref)
+    _print(f"Paired difference to the paper's acquisition ({ref}), points of gap closed", diff,
+           [s for s in selectors if s != ref])
     k3 = {g: {s: by_slope[g][s][3]["mean"] for s in selectors} for g in by_slope}
     print("\nAt K = 3 by factor (mean gap closed, %):")
     names = list(selectors)
@@ -264,6 +294,7 @@ def main(argv=None) -> dict:
                       "noise": NOISE, "layouts": LAYOUTS, "problems_per_cell": per_cell,
                       "seed": args.seed, "interval": "95 % bootstrap percentile, 2000"},
            "selectors": names, "groups": {"slope": by_slope, **others}, "k3": k3,
+           "paired_vs_paper": diff,
            "real": real, "wall_s": wall, "machine": platform.machine(),
            "cnmhe": cnmhe.__version__}
     if args.json:
