@@ -61,11 +61,12 @@ def prior_first_pick(embedding: Float[np.ndarray, "n d"]) -> int:
     """First pick under the prior: the 1-median of the space (lowest index on ties).
 
     Before any model exists every gain is infinite (Lhat = +inf), so the rule becomes: minimise
-    the expected coverage loss of a single model, E[mean over c' of V(c, c')]. Under the
-    transfer model's prior the effects a, b, g have mean zero, so this is
-    b0 + alpha mean over c' of ||c - c'||, minimised for any alpha > 0 (Eq. 6) by the context
-    with the smallest mean distance to the others; the space's centre is that point only when
-    the contexts sit symmetrically around it.
+    the expected coverage loss of a single model, E[mean over c' of V(c, c')]. In the transfer
+    model the effects a, b, g have prior mean zero, so this is b0 + E[alpha] mean over c' of
+    ||c - c'||. Eq. 6 assumes alpha > 0 (the fit's Gaussian prior on alpha is centred at 0 only
+    to let the data set its size), and for any positive E[alpha] the minimiser is the context
+    with the smallest mean distance to the others. The space's centre is that point when the
+    contexts sit symmetrically around it (the paper's 13 wind contexts, in either embedding).
     """
     emb = np.asarray(embedding, float)
     dist = pairwise_distances(emb, emb).mean(axis=1)

@@ -47,7 +47,9 @@ Sense = Literal["loss", "performance"]
 SENSES: tuple[str, ...] = ("loss", "performance")
 Selector = Literal["paper", "fitted", "transfer"]
 SELECTORS: tuple[str, ...] = ("paper", "fitted", "transfer")
-DEFAULT_SELECTOR: Selector = "transfer"  # best in benchmarks/bench_selection.py
+# `cnmhe select`'s default: in benchmarks/bench_selection.py it closes the most of the gap on
+# average at K = 3..5 (tied with "fitted" at K = 3, behind it at K = 2 and at low transfer slopes)
+DEFAULT_SELECTOR: Selector = "transfer"
 FirstPick = Literal["centre", "prior"]
 FIRST_PICKS: tuple[str, ...] = ("centre", "prior")
 
