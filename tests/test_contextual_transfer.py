@@ -193,3 +193,25 @@ def test_select_refuses_a_bad_selector(tmp_path, args, words):
     err = " ".join(r.stderr.split())
     assert all(w in err for w in words), err
     assert not (tmp_path / "bank").exists()  # refused before any work
+
+
+def test_alpha_is_the_older_spelling_of_selector():
+    from cnmhe.cli._models import _selection_config
+    from cnmhe.contextual import DEFAULT_SELECTOR
+
+    assert _selection_config(None, None, 1.0).selector == DEFAULT_SELECTOR == "transfer"
+    assert _selection_config(None, "fitted", 1.0) == SelectionConfig.from_selector("fitted")
+    assert _selection_config("paper", "paper", 0.5) == SelectionConfig(beta=0.5)
+    assert _selection_config("transfer", None, 1.0).transfer == TransferConfig()
+
+
+def test_manifest_records_the_selector(tmp_path):
+    from cnmhe.contextual._bank import write_manifest
+
+    (tmp_path / "models").mkdir()
+    (tmp_path / "models" / "c0.cnmhe").write_bytes(b"model")
+    cfg = SelectionConfig.from_selector("transfer")
+    write_manifest(tmp_path, ["c0"], selector=cfg.as_dict())
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["selector"] == {"selector": "transfer", "first": "prior", "sense": "loss",
+                                    "kappa": 0.0}
