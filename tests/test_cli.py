@@ -43,13 +43,15 @@ def test_fly_writes_metrics_log_and_pictures(tmp_path):
     (["--method", "pid"], "allowed: base"),
     (["--context", "storm"], "no_wind"),
     (["--seed", "-1"], "--seed"),
-    (["--loss", "1.0"], "loss_prob"),
+    (["--loss", "1.0"], "--loss 1.0: a packet-loss probability lies in [0, 1)"),
+    (["--latency", "-0.1"], "--latency -0.1: give a latency >= 0 s"),
     (["--method", "base", "--model", "m.eqx"], "uses no model"),
 ])
 def test_bad_input_is_named(args, match):
     r = runner.invoke(app, ["fly", *args])
     assert r.exit_code == 2
-    assert match in " ".join(r.output.split())
+    assert match in " ".join(r.stderr.split())  # errors go to standard error
+    assert "Config" not in r.stderr  # in the user's words, not an internal class
 
 
 @pytest.mark.parametrize("args,match", [

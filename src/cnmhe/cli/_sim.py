@@ -79,6 +79,10 @@ def fly(
             context_by_name(context)
         if seed < 0:
             raise ValueError(f"--seed must be >= 0, got {seed}")
+        if not 0.0 <= loss < 1.0:
+            raise ValueError(f"--loss {loss}: a packet-loss probability lies in [0, 1)")
+        if not latency >= 0.0:
+            raise ValueError(f"--latency {latency}: give a latency >= 0 s")
         out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
         check_output_folder(out, "replace", force=force)
     except ValueError as exc:
@@ -178,7 +182,7 @@ def reproduce(
     out: Path = typer.Option(Path("runs/reproduce"), help="output folder"),
     executor: str = typer.Option("local", help="serial, local (processes) or ray"),
     workers: int = typer.Option(2, help="parallel jobs"),
-    seeds: int = typer.Option(None, help="flight seeds per cell (default 5, quick 2)"),
+    seeds: int = typer.Option(None, help="flight seeds per cell (default 5, quick 3)"),
     contexts: str = typer.Option(None, help="comma-separated training contexts (default the "
                                             "13; fewer for a small trial run)"),
     envs: str = typer.Option(None, help="comma-separated test environments (default 1,2,3)"),
@@ -202,7 +206,7 @@ def reproduce(
         if executor not in EXECUTORS:
             raise ValueError(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
         if seeds is not None and seeds < 2:
-            raise ValueError(f"--seeds must be >= 2 (an interval needs two), got {seeds}")
+            raise ValueError(f"--seeds must be >= 2 (3 or more give intervals), got {seeds}")
         if contexts is not None:
             overrides["contexts"] = [context_by_name(c.strip()).name
                                      for c in contexts.split(",") if c.strip()]

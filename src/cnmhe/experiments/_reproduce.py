@@ -7,7 +7,8 @@ Phases (each resumable: a finished phase's output is reused when its configurati
 3. report: Table I, Figs. 6-7, environments, selection, V, budget, headline percentages, claims.
 
 Quick mode keeps every method and the whole grid but trains shorter (3 episodes of 2 flights
-instead of up to 20 of 5), evaluates V on one seed instead of two, and flies 2 seeds instead of 5.
+instead of up to 20 of 5), evaluates V on one seed instead of two, and flies 3 seeds instead of
+5 (three is the fewest that give an interval).
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def plan(quick: bool, seeds: int | None, **overrides) -> dict:
                         samples=o.pop("samples", 2 if quick else 5),
                         loss=LossConfig(kind="supervised"))
     p = {"quick": quick, "budget": 3, "train": train.as_dict(),
-         "v_seeds": 1 if quick else 2, "flight_seeds": seeds or (2 if quick else 5),
+         "v_seeds": 1 if quick else 2, "flight_seeds": seeds or (3 if quick else 5),
          "methods": list(METHODS), "envs": [1, 2, 3],
          "trajectories": ["hover", "square", "figure8"], "contexts": list(CONTEXT_NAMES)}
     unknown = set(o) - set(p)
