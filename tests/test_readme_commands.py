@@ -1,0 +1,115 @@
+"""Every command of the README, run as a user types it, in README order, in one scratch folder.
+
+Each README line is run with its own words plus a few options appended that make it small (one
+training episode of one flight, two or three contexts, one seed); an option given twice takes
+its last value, so the README's words are all exercised. A README command without an entry
+here fails `test_every_readme_command_is_covered`, so a new command cannot go untested.
+"""
+
+import glob
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cnmhe.cli import app
+
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+TRAIN = ["--episodes", "1", "--samples", "1"]
+SMALL_BANK = [*TRAIN, "--seeds", "1", "--executor", "serial"]
+
+# README line (as written, comment dropped) -> options appended to make it small
+SMALL = {
+    "cnmhe contexts": [],
+    "cnmhe envs": [],
+    "cnmhe fly --env 3 --trajectory figure8 --method base --seed 0 --out runs/f8": [],
+    "cnmhe fly --trajectory line --context headwind_high": [],
+    "cnmhe evaluate --method base --seeds 5": ["--seeds", "1", "--envs", "3"],
+    "cnmhe train --context headwind_high --out runs/bank": TRAIN,
+    "cnmhe train --context all --episodes 8 --out runs/bank": TRAIN,
+    "cnmhe select --budget 3 --out runs/bank3":
+        ["--budget", "2", "--contexts", "no_wind,headwind_high,tailwind_high", *SMALL_BANK],
+    "cnmhe select --budget 3 --full --out runs/bank13":
+        ["--budget", "2", "--contexts", "no_wind,headwind_high", *SMALL_BANK],
+    "cnmhe table runs/bank13": [],
+    "cnmhe recognition runs/bank13": ["--seeds", "1"],
+    "cnmhe fly --env 1 --trajectory square --method k --bank runs/bank13": [],
+    "cnmhe fly --env 1 --trajectory square --method neuromhe "
+    "--model runs/bank/models/headwind_high.cnmhe": [],
+    "cnmhe reproduce --out runs/reproduce":
+        ["--quick", "--contexts", "no_wind,headwind_high", "--envs", "3", "--trajectories",
+         "square", "--budget", "2", "--seeds", "2", "--executor", "serial", *TRAIN],
+    "cnmhe replay --example --out runs/replay": [],
+    "python benchmarks/bench_flight.py --json runs/bench_flight.json":
+        ["--batch", "4", "--batch-frames", "20", "--repeats", "1"],
+    "python benchmarks/bench_mhe.py --json runs/bench_mhe.json": ["--batch", "4", "--repeats", "3"],
+    "python benchmarks/bench_replay.py --json runs/bench_replay.json":
+        ["--batch", "2", "--batches", "2", "--seconds", "2", "--repeats", "1"],
+    "cnmhe replay --example --out runs/replay-example": [],
+    "mkdir -p runs/logs && cp src/cnmhe/data/example_logs/line_*.parquet runs/logs/": [],
+    "cnmhe train --logs runs/logs --context updraft_high --out runs/logbank": ["--episodes", "1"],
+    "cnmhe select --logs runs/logs --budget 2 --out runs/logbank": ["--episodes", "1"],
+    "cnmhe replay runs/logs/*.parquet --bank runs/logbank --out runs/replay-bank": [],
+}
+
+
+def readme_commands() -> list[str]:
+    """The commands of the README's bash blocks, in order, continuation lines joined."""
+    blocks = re.findall(r"```bash\n(.*?)```", README.read_text(), flags=re.S)
+    text = "\n".join(blocks).replace("\\\n", " ")
+    out = []
+    for line in text.splitlines():
+        line = line.split("  #")[0].strip()
+        if not line or line.startswith(("make ", "#")):
+            continue
+        line = re.sub(r"^\.venv/bin/", "", line)
+        out.append(re.sub(r"\s+", " ", line))
+    return out
+
+
+def test_every_readme_command_is_covered():
+    assert readme_commands() == [c for c in SMALL if c in readme_commands()]
+    assert set(readme_commands()) == set(SMALL)
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    """A folder that looks like the checkout (src/ and benchmarks/ beside runs/)."""
+    root = tmp_path_factory.mktemp("user")
+    (root / "src").symlink_to(ROOT / "src")
+    (root / "benchmarks").symlink_to(ROOT / "benchmarks")
+    return root
+
+
+def _run(line: str, extra: list[str], cwd: Path):
+    if line.startswith("mkdir"):
+        (cwd / "runs" / "logs").mkdir(parents=True, exist_ok=True)
+        for f in glob.glob(str(cwd / "src/cnmhe/data/example_logs/line_*.parquet")):
+            shutil.copy(f, cwd / "runs" / "logs")
+        return 0, ""
+    words = shlex.split(line)
+    expanded = []
+    for w in words:  # the shell's glob
+        hits = sorted(glob.glob(str(cwd / w))) if "*" in w else []
+        expanded += [str(Path(h).relative_to(cwd)) for h in hits] or [w]
+    if words[0] == "python":
+        r = subprocess.run([sys.executable, *expanded[1:], *extra], cwd=cwd,
+                           capture_output=True, text=True)
+        return r.returncode, r.stdout + r.stderr
+    r = CliRunner().invoke(app, [*expanded[1:], *extra])
+    return r.exit_code, r.output
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("line", [c for c in SMALL], ids=lambda c: c[:60])
+def test_readme_command_runs(line, scratch, monkeypatch):
+    monkeypatch.chdir(scratch)
+    code, output = _run(line, SMALL[line], scratch)
+    assert code == 0, f"`{line}` exited {code}:\n{output[-3000:]}"
+    assert "Traceback" not in output
