@@ -27,6 +27,15 @@ centre of the space or by the prior (the 1-median), after the slash; k-median on
 the structure oracle (knows the table except J0 at untrained contexts: what a perfect transfer
 model could reach) and oracle greedy (knows the table) as references.
 
+Tuning and reporting use disjoint problems: compare knob values on `--seed 1000` (or any seed
+but 0; each seed draws a different set of problems from the same generator) and report the
+default `--seed 0`, which must not be used to choose them. Measured this way (issue 17): kappa
+0.25 / 0.5 / 1 / 2, a quality-scale prior of 0.2, 3 optimiser restarts, a quality length-scale
+prior of 0.3 / 0.5 and a row-shared (quality-only) optimism term were tried on seed 1000; none
+beat the defaults there by more than 1.5 points at K = 3, and the best (length prior 0.5) lost
+2.4 points on seed 0, so the defaults were kept. (Knob values set before this split, e.g. the
+length-scale priors of 1.0, may have been chosen on seed 0.)
+
 Real tables (`--table`, a bank's V.json from `cnmhe select --full`: square, model i trained on
 context i, contexts of the paper's world) are scored the same way, one by one.
 JSON keys: config, selectors, groups (factor -> group -> selector -> K -> mean, lo, hi, n),
@@ -244,7 +253,8 @@ def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="2 problems per cell (about a minute)")
     ap.add_argument("--problems", type=int, default=8, help="problems per cell of the grid")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0,
+                    help="problem set: 0 (default) reports, 1000 was used to tune the knobs")
     ap.add_argument("--table", action="append", default=[], help="a real V.json (repeatable)")
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args(argv)

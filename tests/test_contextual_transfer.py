@@ -199,7 +199,7 @@ def test_alpha_is_the_older_spelling_of_selector():
     from cnmhe.cli._models import _selection_config
     from cnmhe.contextual import DEFAULT_SELECTOR
 
-    assert _selection_config(None, None, 1.0).selector == DEFAULT_SELECTOR == "transfer"
+    assert _selection_config(None, None, 1.0).selector == DEFAULT_SELECTOR == "fitted"
     assert _selection_config(None, "fitted", 1.0) == SelectionConfig.from_selector("fitted")
     assert _selection_config("paper", "paper", 0.5) == SelectionConfig(beta=0.5)
     assert _selection_config("transfer", None, 1.0).transfer == TransferConfig()
@@ -215,3 +215,30 @@ def test_manifest_records_the_selector(tmp_path):
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["selector"] == {"selector": "transfer", "first": "prior", "sense": "loss",
                                     "kappa": 0.0}
+
+
+@pytest.mark.parametrize("cfg", [
+    SelectionConfig.from_selector("transfer"),
+    SelectionConfig.from_selector("transfer", first="centre", sense="performance"),
+    SelectionConfig.from_selector("fitted", beta=0.5, first="prior"),
+    SelectionConfig(alpha=0.2),
+])
+def test_the_manifest_gives_back_the_selector_it_recorded(cfg):
+    recorded = json.loads(json.dumps(cfg.as_dict()))
+    assert SelectionConfig.from_manifest(recorded) == cfg
+    assert SelectionConfig.from_manifest({}) == SelectionConfig()  # old banks: the paper's rule
+    assert SelectionConfig.from_manifest(None) == SelectionConfig()
+
+
+def test_the_report_retraces_a_bank_by_its_recorded_selector():
+    from cnmhe.contextual import PerformanceTable
+    from cnmhe.experiments._reproduce import _trace_from_manifest
+
+    space = random_space(seed=8)
+    V = representable_table(space) + 0.02 * np.random.default_rng(1).standard_normal((13, 13))
+    table = PerformanceTable(V, space.names, space.names, "loss")
+    for cfg in (SelectionConfig.from_selector("transfer"), SelectionConfig()):
+        trace = _trace_from_manifest({"selector": cfg.as_dict()}, space, table, 4)
+        assert trace.config == cfg
+        assert trace.order == select_contexts(space, 4, lambda i: V[i], cfg).order
+    assert _trace_from_manifest({}, space, table, 2).config == SelectionConfig()

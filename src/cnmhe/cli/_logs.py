@@ -243,7 +243,8 @@ def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: in
                                    say=lambda m: bar.console.log(m))
         except ValueError as exc:
             _fail(str(exc))
-    console.print(f"GP picks (K={budget}) over {len(ls.contexts)} contexts: {res['picks']} "
+    console.print(f"picks (selector {res['trace'].config.selector}, K={budget}) over "
+                  f"{len(ls.contexts)} contexts: {res['picks']} "
                   f"({time.perf_counter() - t0:.0f} s)")
     _print_table(res["table"], {f"{n} (baseline)": r for n, r in res["baselines"].items()})
     console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -47,9 +47,11 @@ Sense = Literal["loss", "performance"]
 SENSES: tuple[str, ...] = ("loss", "performance")
 Selector = Literal["paper", "fitted", "transfer"]
 SELECTORS: tuple[str, ...] = ("paper", "fitted", "transfer")
-# `cnmhe select`'s default: in benchmarks/bench_selection.py it closes the most of the gap on
-# average at K = 3..5 (tied with "fitted" at K = 3, behind it at K = 2 and at low transfer slopes)
-DEFAULT_SELECTOR: Selector = "transfer"
+# `cnmhe select`'s default: the selector that closes the most of the gap at K = 3 on average over
+# benchmarks/bench_selection.py's reported problems (--seed 0, 192): fitted 42.1 %, transfer
+# 41.4 %, paper 28.4 % (a tie within the intervals; transfer is ahead at K = 4..5, fitted at K = 2
+# and at the lowest transfer slope, where neither reaches the paper's rule at K = 2..3)
+DEFAULT_SELECTOR: Selector = "fitted"
 FirstPick = Literal["centre", "prior"]
 FIRST_PICKS: tuple[str, ...] = ("centre", "prior")
 
@@ -119,6 +121,20 @@ class SelectionConfig:
             return cls(beta=beta, sense=sense, transfer=TransferConfig(),
                        first=first or "prior")
         return cls(beta=beta, alpha_mode=selector, sense=sense, first=first or "centre")
+
+    @classmethod
+    def from_manifest(cls, recorded: dict | None) -> SelectionConfig:
+        """The configuration `as_dict` recorded in a bank's manifest; the paper's rule
+        (SelectionConfig()) for a manifest that records none (banks written before the
+        selector was recorded)."""
+        if not recorded or "selector" not in recorded:
+            return cls()
+        r = recorded
+        base = cls.from_selector(r["selector"], beta=float(r.get("beta", BETA_PAPER)),
+                                 first=r.get("first"), sense=r.get("sense", "loss"))
+        if base.transfer is None:
+            return replace(base, alpha=float(r.get("alpha", base.alpha)))
+        return replace(base, transfer=replace(base.transfer, kappa=float(r.get("kappa", 0.0))))
 
     def as_dict(self) -> dict:
         """The options a bank's manifest records (JSON types)."""

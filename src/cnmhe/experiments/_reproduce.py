@@ -169,12 +169,14 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
 
 
 def _trace_from_manifest(manifest: dict, space, V, budget: int):
-    """Re-run the GP selection on V's rows (deterministic) to get the full trace object."""
+    """Re-run the selection on V's rows (deterministic) to get the full trace object, by the
+    selector the manifest records (the paper's rule for a manifest that records none)."""
     from cnmhe.contextual import SelectionConfig, select_contexts
 
     full = np.asarray(V.values)
     rows = {n: full[i] for i, n in enumerate(V.model_names)}
-    return select_contexts(space, budget, lambda i: rows[space.names[i]], SelectionConfig())
+    config = SelectionConfig.from_manifest(manifest.get("selector"))
+    return select_contexts(space, budget, lambda i: rows[space.names[i]], config)
 
 
 def _num(x):
