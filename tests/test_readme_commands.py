@@ -12,6 +12,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import traceback
 from pathlib import Path
 
 import pytest
@@ -73,6 +74,10 @@ def readme_commands() -> list[str]:
     return out
 
 
+# run, as typed, by the first run of tests/test_reproduce_tiny.py (whose checks need it)
+REPRODUCE = "cnmhe reproduce --out runs/reproduce"
+
+
 def test_every_readme_command_is_covered():
     assert readme_commands() == [c for c in SMALL if c in readme_commands()]
     assert set(readme_commands()) == set(SMALL)
@@ -103,11 +108,13 @@ def _run(line: str, extra: list[str], cwd: Path):
                            capture_output=True, text=True)
         return r.returncode, r.stdout + r.stderr
     r = CliRunner().invoke(app, [*expanded[1:], *extra])
+    if r.exit_code not in (0, 2) and r.exc_info is not None:  # a crash: show where
+        return r.exit_code, r.output + "".join(traceback.format_exception(*r.exc_info))
     return r.exit_code, r.output
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("line", [c for c in SMALL], ids=lambda c: c[:60])
+@pytest.mark.parametrize("line", [c for c in SMALL if c != REPRODUCE], ids=lambda c: c[:60])
 def test_readme_command_runs(line, scratch, monkeypatch):
     monkeypatch.chdir(scratch)
     code, output = _run(line, SMALL[line], scratch)

@@ -3,12 +3,17 @@ one short training episode. It trains, builds V and the banks, flies every metho
 report; the same command twice gives the same numbers; the artifacts hold what they should."""
 
 import json
+import os
+import shlex
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from cnmhe.cli import app
 from cnmhe.contextual._bank import load_bank
 from cnmhe.experiments._reproduce import METHODS, reproduce
+from test_readme_commands import REPRODUCE, SMALL, readme_commands
 
 TINY = dict(quick=True, seeds=2, executor="serial", contexts=["no_wind", "headwind_high"],
             envs=[3], trajectories=["square"], episodes=1, samples=1, budget=2,
@@ -17,9 +22,31 @@ TINY = dict(quick=True, seeds=2, executor="serial", contexts=["no_wind", "headwi
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    a = tmp_path_factory.mktemp("run_a")
+    """Run a is the README's `cnmhe reproduce` line as a user types it (with the small options
+    of test_readme_commands, which are TINY's); run b the same through the library."""
+    user = tmp_path_factory.mktemp("user")
+    cwd = os.getcwd()
+    os.chdir(user)
+    try:
+        r = CliRunner().invoke(app, [*shlex.split(REPRODUCE)[1:], *SMALL[REPRODUCE]])
+    finally:
+        os.chdir(cwd)
+    assert r.exit_code == 0, r.output
+    a = user / "runs" / "reproduce"
     b = tmp_path_factory.mktemp("run_b")
-    return a, reproduce(a, **TINY), b, reproduce(b, **TINY)
+    return a, json.loads((a / "manifest.json").read_text()), b, reproduce(b, **TINY)
+
+
+def test_the_readme_line_is_the_tiny_configuration():
+    assert REPRODUCE in readme_commands()
+    opts = SMALL[REPRODUCE]
+    value = lambda flag: opts[opts.index(flag) + 1]
+    assert value("--contexts").split(",") == TINY["contexts"]
+    assert [int(value("--envs"))] == TINY["envs"] and [value("--trajectories")] == \
+        TINY["trajectories"]
+    assert "--quick" in opts and value("--executor") == TINY["executor"]
+    for key in ("seeds", "episodes", "samples", "budget"):
+        assert int(value(f"--{key}")) == TINY[key]
 
 
 def test_same_command_twice_gives_the_same_numbers(runs):

@@ -129,8 +129,8 @@ def select(
     samples: int = typer.Option(5, help="training flights per episode"),
     beta: float = typer.Option(1.0, help="exploration weight of Eq. 7 (paper 1.0)"),
     selector: str = typer.Option(None, help="paper (Eq. 7, alpha 1e-3), fitted (Eq. 7, alpha "
-                                            "fitted to the rows of V) or transfer (a model of "
-                                            "all of V, expected coverage gain; the default)"),
+                                            "fitted to the rows of V; the default) or transfer "
+                                            "(a model of all of V, expected coverage gain)"),
     alpha: str = typer.Option(None, help="older spelling of --selector paper|fitted"),
     logs: Path = typer.Option(None, help="select over the contexts of the flight logs in this "
                                          "folder (V by replay) instead of the simulator"),
