@@ -83,6 +83,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--batch", type=int, default=256, help="windows per batched call")
     ap.add_argument("--repeats", type=int, default=500, help="timed calls per single row")
     ap.add_argument("--json", type=Path, default=None, help="write the summary here")
+    ap.add_argument("--quick", action="store_true", help="single calls only (no lax.scan or "
+                                                         "batched rows): a smoke run")
     args = ap.parse_args(argv)
     if args.horizon < 1 or args.batch < 1 or args.repeats < 1:
         ap.error("--horizon, --batch and --repeats must be positive")
@@ -140,14 +142,16 @@ def main(argv=None) -> dict:
     # buffers behind that slow the next small one down.
     single = {name: timed(jax.jit(fn), *fargs, repeats=args.repeats)
               for name, (fn, fargs) in fns.items()}
-    in_scan = {name: timed(jax.jit(scans[name]), *scan_args[name], repeats=10) / S
-               for name in scans}
+    in_scan = ({} if args.quick else
+               {name: timed(jax.jit(scans[name]), *scan_args[name], repeats=10) / S
+                for name in scans})
     rows = []
     for name, (fn, fargs) in fns.items():
         # train step: B independent learners; the batch split over the CPU devices as
         # cnmhe's batched runs do (`shard_batch`)
         bargs = shard_batch(tuple(batch(a) for a in fargs))
-        batched = timed(jax.jit(jax.vmap(fn)), *bargs, repeats=max(5, args.repeats // 20))
+        batched = (float("nan") if args.quick else
+                   timed(jax.jit(jax.vmap(fn)), *bargs, repeats=max(5, args.repeats // 20)))
         rows.append({"name": name, "single_ms": single[name], "single_per_s": 1e3 / single[name],
                      "in_scan_ms": in_scan.get(name, float("nan")), "batched_ms": batched,
                      "batched_per_s": 1e3 * B / batched})

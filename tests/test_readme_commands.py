@@ -49,7 +49,7 @@ SMALL = {
     "cnmhe replay --example --out runs/replay": [],
     "python benchmarks/bench_flight.py --json runs/bench_flight.json":
         ["--batch", "4", "--batch-frames", "20", "--repeats", "1"],
-    "python benchmarks/bench_mhe.py --json runs/bench_mhe.json": ["--batch", "4", "--repeats", "3"],
+    "python benchmarks/bench_mhe.py --json runs/bench_mhe.json": ["--quick", "--repeats", "3"],
     "python benchmarks/bench_replay.py --json runs/bench_replay.json":
         ["--batch", "2", "--batches", "2", "--seconds", "2", "--repeats", "1"],
     "cnmhe replay --example --out runs/replay-example": [],
