@@ -28,6 +28,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Literal
 
+from cnmhe.io import process_alive
+
 Mode = Literal["replace", "update"]
 
 
@@ -37,16 +39,6 @@ class OutputFolderError(ValueError):
 
 def _lock_path(out: Path) -> Path:
     return out.parent / f".{out.name}.lock"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # someone else's live process
-        return True
-    return True
 
 
 def check_output_folder(out: Path, mode: Mode, *, force: bool = False) -> None:
@@ -89,7 +81,7 @@ def lock_owner(out: Path) -> dict | None:
     except (ValueError, KeyError, TypeError, OSError):
         return None  # a lock cut short by a kill while it was written: nobody owns it
     same_host = owner.get("host") in (None, socket.gethostname())
-    return owner if (pid == os.getpid() or not same_host or _alive(pid)) else None
+    return owner if (pid == os.getpid() or not same_host or process_alive(pid)) else None
 
 
 def _acquire(out: Path, command: str) -> Path:

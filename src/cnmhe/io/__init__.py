@@ -9,6 +9,7 @@ from cnmhe.io._atomic import (
     atomic_paths,
     atomic_write_bytes,
     atomic_write_text,
+    process_alive,
 )
 from cnmhe.io._crazyflie import import_crazyflie
 from cnmhe.io._csvmap import ColumnSpec, CsvMapping, import_csv
@@ -43,7 +44,7 @@ __all__ = [
     "FRAMES", "Q_ENU_NED", "Q_FRD_FLU", "R_ENU_NED", "R_FRD_FLU", "SCHEMA_VERSION",
     "ColumnSpec", "CsvMapping", "FlightLog", "LogIssue", "LogMeta", "LogValidationError",
     "LogValidationWarning", "ResampleReport", "ThrustMap", "ValidationConfig", "atomic_path",
-    "atomic_paths", "atomic_write_bytes", "atomic_write_text", "check_columns",
+    "atomic_paths", "atomic_write_bytes", "atomic_write_text", "check_columns", "process_alive",
     "euler_zyx_to_quat", "frd_to_flu", "import_crazyflie", "import_csv", "import_ulog",
     "ned_to_enu", "quat_ned_frd_to_enu_flu", "quat_to_euler_zyx", "read_log", "resample_log",
     "rot_ned_frd_to_enu_flu", "sidecar_path", "validate_columns", "validate_log", "write_log",

@@ -77,3 +77,14 @@ def atomic_write_bytes(target: str | os.PathLike, data: bytes) -> None:
 def atomic_write_text(target: str | os.PathLike, text: str, encoding: str = "utf-8") -> None:
     """Write `text` to `target` atomically."""
     atomic_write_bytes(target, text.encode(encoding))
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process `pid` runs on this machine (the owner of a lock or a staging folder)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    return True

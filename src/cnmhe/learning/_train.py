@@ -28,6 +28,7 @@ import optax
 
 from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._weights import WeightMap
+from cnmhe.io import process_alive
 from cnmhe.learning._artifact import load_model, save_model
 from cnmhe.learning._losses import LossConfig
 from cnmhe.learning._nets import build_net, net_spec
@@ -259,18 +260,8 @@ def _prune(ckdir: Path, keep: Path) -> None:
             shutil.rmtree(old, ignore_errors=True)
     for staging in ckdir.glob(".staging-*"):
         pid = staging.name.rsplit("-", 1)[-1]
-        if pid.isdigit() and not _process_alive(int(pid)):
+        if pid.isdigit() and not process_alive(int(pid)):
             shutil.rmtree(staging, ignore_errors=True)
-
-
-def _process_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def latest_checkpoint(ckdir: Path) -> Path | None:
