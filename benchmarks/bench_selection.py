@@ -186,14 +186,19 @@ def _interval(x: np.ndarray, rng, B: int = 2000) -> tuple[float, float, float, i
     return float(x.mean()), float(lo), float(hi), int(x.size)
 
 
-def summarise(results: list[dict], key, selectors, seed: int = 0) -> dict:
-    """group -> selector -> K -> {mean, lo, hi, n} over the problems of each group."""
-    rng = np.random.default_rng(seed)
+def _grouped(results: list[dict], key) -> list[tuple]:
+    """(group, its results) in group order."""
     groups: dict = {}
     for r in results:
         groups.setdefault(key(r), []).append(r)
+    return sorted(groups.items())
+
+
+def summarise(results: list[dict], key, selectors, seed: int = 0) -> dict:
+    """group -> selector -> K -> {mean, lo, hi, n} over the problems of each group."""
+    rng = np.random.default_rng(seed)
     out = {}
-    for g, rs in sorted(groups.items()):
+    for g, rs in _grouped(results, key):
         out[g] = {}
         for name in selectors:
             arr = np.array([r["gap"][name] for r in rs])  # (problems, K)
@@ -205,11 +210,8 @@ def summarise(results: list[dict], key, selectors, seed: int = 0) -> dict:
 def paired(results: list[dict], key, selectors, reference: str, seed: int = 1) -> dict:
     """group -> selector -> K -> {mean, lo, hi, n} of (selector - reference) per problem."""
     rng = np.random.default_rng(seed)
-    groups: dict = {}
-    for r in results:
-        groups.setdefault(key(r), []).append(r)
     out = {}
-    for g, rs in sorted(groups.items()):
+    for g, rs in _grouped(results, key):
         ref = np.array([r["gap"][reference] for r in rs])
         out[g] = {name: {k: dict(zip(("mean", "lo", "hi", "n"),
                                      _interval(np.array([r["gap"][name] for r in rs])[:, j]

@@ -6,12 +6,23 @@ import warnings
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
 from cnmhe.io import LogValidationError, read_log, sidecar_path, write_log
 from test_io_synthetic import synthetic_log
 
+
+def _write(table: pa.Table, path, log) -> None:
+    """A table written as the log file `path` (CSV with its sidecar, or Parquet), with log's
+    metadata: for columns that write_log would never produce."""
+    meta = json.dumps(log.meta.as_dict())
+    if path.suffix == ".csv":
+        pacsv.write_csv(table, path)
+        sidecar_path(path).write_text(meta)
+    else:
+        pq.write_table(table.replace_schema_metadata({b"cnmhe.meta": meta}), path)
 
 @pytest.fixture(scope="module")
 def log():
@@ -81,13 +92,7 @@ def test_a_column_given_twice_is_refused(tmp_path, log, suffix):
     table = pa.Table.from_arrays([pa.array(np.asarray(cols[c]).astype(str)) if c == "context"
                                   else pa.array(cols[c]) for c in names], names=names)
     path = tmp_path / f"flight{suffix}"
-    meta = json.dumps(log.meta.as_dict())
-    if suffix == ".csv":
-        import pyarrow.csv as pacsv
-        pacsv.write_csv(table, path)
-        sidecar_path(path).write_text(meta)
-    else:
-        pq.write_table(table.replace_schema_metadata({b"cnmhe.meta": meta}), path)
+    _write(table, path, log)
     assert (f"{path}: column 't': appears 2 times. Fix: keep one column of each name"
             in refusal(path))
 
@@ -99,13 +104,7 @@ def test_true_false_in_a_numeric_column_is_not_a_number(tmp_path, log, suffix):
     path = tmp_path / f"flight{suffix}"
     table = pa.table({c: pa.array(np.asarray(v).astype(str)) if c == "context" else pa.array(v)
                       for c, v in cols.items()})
-    meta = json.dumps(log.meta.as_dict())
-    if suffix == ".csv":
-        import pyarrow.csv as pacsv
-        pacsv.write_csv(table, path)
-        sidecar_path(path).write_text(meta)
-    else:
-        pq.write_table(table.replace_schema_metadata({b"cnmhe.meta": meta}), path)
+    _write(table, path, log)
     assert f"{path}: column 't', row 0: value False is not a number" in refusal(path)
 
 
