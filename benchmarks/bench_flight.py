@@ -18,6 +18,8 @@ import cnmhe
 from cnmhe.experiments import base_method
 from cnmhe.sim import LoopConfig, environment_scenario, sim_key, sim_keys, simulate, stack_scenarios
 
+cnmhe.configure()  # float64, CPU devices, compile cache: before any array
+
 
 def _timed(fn):
     t0 = time.perf_counter()

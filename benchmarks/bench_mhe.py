@@ -25,8 +25,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-import cnmhe  # noqa: F401  (float64)
-from cnmhe._devices import shard_batch
+import cnmhe
 from cnmhe.estimation._mhe import (
     MHEConfig,
     measured_features,
@@ -40,6 +39,9 @@ from cnmhe.estimation._protocol import DownlinkMeas
 from cnmhe.estimation._weights import WeightMap, default_theta
 from cnmhe.learning._loss import blend_target, loss_and_grad
 from cnmhe.learning._weightnet import WeightNet
+from cnmhe.runtime._devices import shard_batch
+
+cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0) -> DownlinkMeas:

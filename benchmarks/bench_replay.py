@@ -25,14 +25,16 @@ import jax
 import numpy as np
 
 import cnmhe
-from cnmhe._devices import batch_devices
 from cnmhe.dynamics import crazyflie21
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
 from cnmhe.estimation._weights import WeightMap
-from cnmhe.experiments._replay import log_to_packets, replay, replay_batch
-from cnmhe.experiments._replay_models import example_log_paths, model_estimator, replay_config
 from cnmhe.io import read_log
+from cnmhe.logs._estimators import example_log_paths, model_estimator, replay_config
+from cnmhe.logs._replay import log_to_packets, replay, replay_batch
+from cnmhe.runtime._devices import batch_devices
+
+cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 RATE_HZ = 50.0
 SETTINGS = {"deployed": False, "exact": True}  # name -> exact

@@ -65,6 +65,8 @@ from cnmhe.contextual import (
 )
 from cnmhe.contextual._gain import expected_gain
 
+cnmhe.configure()  # float64, CPU devices, compile cache: before any array
+
 KS = (1, 2, 3, 4, 5)
 SLOPES = (0.05, 0.3, 1.0)
 SMOOTH = (0.3, 1.0)

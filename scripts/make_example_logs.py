@@ -25,10 +25,10 @@ from pathlib import Path
 
 import jax
 
-import cnmhe  # noqa: F401  (float64)
+import cnmhe
 from cnmhe.estimation._zero import ZeroEstimator
-from cnmhe.experiments._replay_sim import PacketRecorder, record_to_log, recorded_packets
 from cnmhe.io import write_log
+from cnmhe.logs._recorder import PacketRecorder, record_to_log, recorded_packets
 from cnmhe.sim import (
     LoopConfig,
     environment_scenario,
@@ -38,6 +38,8 @@ from cnmhe.sim import (
     stack_scenarios,
     training_scenario,
 )
+
+cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 CONTEXTS = ("left_crosswind_high", "headwind_low", "updraft_high")
 SEEDS = (0, 1)

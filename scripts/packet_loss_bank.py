@@ -17,10 +17,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import cnmhe
 from cnmhe.experiments._link_sweep import LOSSES, fly_link_sweep, sweep_markdown, untrained_bank
 from cnmhe.experiments._resolve import resolve_method
 from cnmhe.sim import environment_scenario
 from cnmhe.world import environment
+
+cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def main() -> None:

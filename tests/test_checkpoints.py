@@ -28,6 +28,7 @@ CONTEXTS = ["no_wind", "headwind_high"]
 STATE = textwrap.dedent("""
     import os, sys
     import equinox as eqx, jax, jax.numpy as jnp
+    import cnmhe; cnmhe.configure()
     import cnmhe.learning._train as T
     from cnmhe.estimation._mhe import MHEConfig
     from cnmhe.estimation._weights import WeightMap

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
-from cnmhe.experiments._executor import (
+from cnmhe.runtime._executor import (
     JobDone,
     JobError,
     JobFailure,

@@ -17,18 +17,18 @@ from typer.testing import CliRunner
 
 from cnmhe.cli import app
 from cnmhe.contextual import PerformanceTable
-from cnmhe.experiments._logbank import bank_estimator_from_folder, select_from_logs, train_on_logs
-from cnmhe.experiments._logset import load_log_set, log_context_space, rmse_by_context
-from cnmhe.experiments._logtrain import (
+from cnmhe.io import read_log, write_log
+from cnmhe.learning._losses import LossConfig, window_loss
+from cnmhe.learning._train import TrainConfig
+from cnmhe.logs._bank import bank_estimator_from_folder, select_from_logs, train_on_logs
+from cnmhe.logs._estimators import example_log_paths, model_estimator
+from cnmhe.logs._logset import load_log_set, log_context_space, rmse_by_context
+from cnmhe.logs._train import (
     default_log_config,
     log_train_config,
     train_from_logs,
     training_flights,
 )
-from cnmhe.experiments._replay_models import example_log_paths, model_estimator
-from cnmhe.io import read_log, write_log
-from cnmhe.learning._losses import LossConfig, window_loss
-from cnmhe.learning._train import TrainConfig
 
 runner = CliRunner()
 LINES = ("headwind_low", "left_crosswind_high", "updraft_high")

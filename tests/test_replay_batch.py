@@ -10,17 +10,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cnmhe._devices import requested_cpu_devices
 from cnmhe.contextual._recognizer import RecognizerConfig
 from cnmhe.contextual._switching import BankEstimator
 from cnmhe.dynamics import crazyflie21
 from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE
 from cnmhe.estimation._weights import WeightMap, default_theta
-from cnmhe.experiments._replay import group_size, log_to_packets, replay, replay_batch
-from cnmhe.experiments._replay_models import baseline_estimators, example_log_paths
 from cnmhe.io import read_log
 from cnmhe.learning._nets import ConstantNet
+from cnmhe.logs._estimators import baseline_estimators, example_log_paths
+from cnmhe.logs._replay import group_size, log_to_packets, replay, replay_batch
+from cnmhe.runtime._devices import requested_cpu_devices
 from cnmhe.world import CONTEXTS
 
 # Three 150-frame pieces of the example logs, replayed in one group: on two devices the group
@@ -29,10 +29,11 @@ DEVICE_SCRIPT = """
 import json, sys
 import jax, numpy as np
 import cnmhe
-from cnmhe._devices import batch_devices, shard_batch
+cnmhe.configure()
+from cnmhe.runtime._devices import batch_devices, shard_batch
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE
-from cnmhe.experiments._replay import log_to_packets, replay_batch, stack_packets
-from cnmhe.experiments._replay_models import example_log_paths
+from cnmhe.logs._replay import log_to_packets, replay_batch, stack_packets
+from cnmhe.logs._estimators import example_log_paths
 from cnmhe.io import read_log
 items = [jax.tree.map(lambda a: np.asarray(a)[100:250], log_to_packets(read_log(p)))
          for p in example_log_paths()[2:5]]

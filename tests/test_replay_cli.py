@@ -8,8 +8,8 @@ from typer.testing import CliRunner
 from cnmhe.cli import app
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
 from cnmhe.estimation._zero import ZeroEstimator
-from cnmhe.experiments import _replay_models
-from cnmhe.experiments._replay_models import baseline_estimators, example_log_paths
+from cnmhe.logs import _estimators as _replay_models
+from cnmhe.logs._estimators import baseline_estimators, example_log_paths
 
 runner = CliRunner()
 
@@ -72,9 +72,9 @@ def test_a_model_file_becomes_a_neuromhe_with_its_weights(tmp_path):
     from cnmhe.estimation._mhe_estimators import NeuroMHE
     from cnmhe.estimation._protocol import DownlinkMeas
     from cnmhe.estimation._weights import WeightMap, default_theta
-    from cnmhe.experiments._replay_models import model_estimator
     from cnmhe.learning._artifact import save_model
     from cnmhe.learning._nets import build_net, net_spec
+    from cnmhe.logs._estimators import model_estimator
 
     net = build_net("fixed", jax.random.key(0), WeightMap(horizon=10))
     path = save_model(tmp_path / "m.zip", net, {

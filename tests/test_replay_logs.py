@@ -11,10 +11,10 @@ import pytest
 from cnmhe.dynamics import RotorGeometry, crazyflie21
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
 from cnmhe.estimation._zero import ZeroEstimator
-from cnmhe.experiments._replay import ReplayWarning, log_to_packets, prepare_log, replay
-from cnmhe.experiments._replay_logs import replay_logs
-from cnmhe.experiments._replay_models import example_log_paths
 from cnmhe.io import LogValidationError, ThrustMap, import_crazyflie, read_log, write_log
+from cnmhe.logs._estimators import example_log_paths
+from cnmhe.logs._replay import ReplayWarning, log_to_packets, prepare_log, replay
+from cnmhe.logs._replay_logs import replay_logs
 
 LINE = "line_left_crosswind_high_s0"
 FIELDS = ("t", "p_w", "v_w", "q_wb", "omega_b", "thrust", "M_b", "F_res_w", "context", "valid")

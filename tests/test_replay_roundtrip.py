@@ -6,15 +6,15 @@ import pytest
 
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE
-from cnmhe.experiments._replay import (
+from cnmhe.io import read_log, write_log
+from cnmhe.logs._recorder import PacketRecorder, record_to_log, recorded_packets
+from cnmhe.logs._replay import (
     log_to_packets,
     pad_packets,
     replay,
     replay_batch,
     stack_packets,
 )
-from cnmhe.experiments._replay_sim import PacketRecorder, record_to_log, recorded_packets
-from cnmhe.io import read_log, write_log
 from cnmhe.sim import LoopConfig, sim_key, simulate, training_scenario
 
 N_FRAMES = 150  # 3 s of the training line: one compiled chunk

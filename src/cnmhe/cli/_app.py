@@ -6,10 +6,18 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from cnmhe.runtime import configure
+
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Contextual NeuroMHE: wind estimation and control for quadrotors.")
 console = Console()
 err_console = Console(stderr=True)  # errors, warnings and progress: stdout keeps the results
+
+
+@app.callback()
+def _set_up() -> None:
+    """Contextual NeuroMHE: wind estimation and control for quadrotors."""
+    configure()  # before any command builds an array: float64, CPU devices, compile cache
 
 
 def _fail(msg: str) -> None:

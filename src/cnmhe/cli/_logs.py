@@ -69,15 +69,15 @@ def replay(
     import warnings
 
     from cnmhe._intervals import format_mean_interval
-    from cnmhe.experiments._replay_logs import read_logs, replay_logs
-    from cnmhe.experiments._replay_models import (
+    from cnmhe.io import LogValidationError
+    from cnmhe.logs._estimators import (
         baseline_estimators,
         common_vehicle,
         example_log_paths,
         model_estimator,
         training_digests,
     )
-    from cnmhe.io import LogValidationError
+    from cnmhe.logs._replay_logs import read_logs, replay_logs
 
     paths = list(logs or [])
     if example:
@@ -99,7 +99,7 @@ def replay(
             ests[name], seen[name] = est, training_digests(model)
         if bank is not None:
             from cnmhe.contextual._bank import load_bank
-            from cnmhe.experiments._logbank import bank_estimator_from_folder
+            from cnmhe.logs._bank import bank_estimator_from_folder
 
             name, est = bank_estimator_from_folder(bank, vehicle, recognise_from=recognise_from,
                                                    exact=exact)
@@ -153,9 +153,9 @@ def replay(
 def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=None):
     import warnings
 
-    from cnmhe.experiments._logset import load_log_set
-    from cnmhe.experiments._logtrain import check_log_folder
     from cnmhe.io import LogValidationError
+    from cnmhe.logs._logset import load_log_set
+    from cnmhe.logs._train import check_log_folder
 
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -178,8 +178,8 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=No
 def _log_config(episodes: int, net: str, lr: float, loss: str):
     from dataclasses import replace
 
-    from cnmhe.experiments._logtrain import default_log_config, log_train_config
     from cnmhe.learning._losses import LossConfig
+    from cnmhe.logs._train import default_log_config, log_train_config
 
     try:
         cfg = default_log_config(episodes, net, lr)
@@ -195,7 +195,7 @@ def _mN(v) -> str:
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
                           lr: float, holdout: int, loss: str, config=None) -> None:
     """`cnmhe train --logs DIR --context NAME` (`config`: validation settings and limits)."""
-    from cnmhe.experiments._logbank import train_on_logs
+    from cnmhe.logs._bank import train_on_logs
 
     ls = _load_set(folder, holdout, config=config)
     cfg = _log_config(episodes, net, lr, loss)
@@ -229,7 +229,7 @@ def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: in
     import sys
 
     from cnmhe.cli._models import _print_table
-    from cnmhe.experiments._logbank import select_from_logs
+    from cnmhe.logs._bank import select_from_logs
 
     ls = _load_set(folder, holdout, contexts, config)
     cfg = _log_config(episodes, "weightnet", 1e-4, loss)

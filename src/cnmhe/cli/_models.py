@@ -144,8 +144,8 @@ def select(
     bank (models, V.json/csv/png, manifest.json with the selection trace). With --logs the
     contexts are the logs' labels, models are trained on each context's training logs and V is
     the force RMSE on every context's validation logs."""
-    from cnmhe.experiments import EXECUTORS
     from cnmhe.experiments._bankbuild import build_bank
+    from cnmhe.runtime import EXECUTORS
     from cnmhe.world import CONTEXT_NAMES, context_by_name
 
     sel = _selection_config(selector, alpha, beta)

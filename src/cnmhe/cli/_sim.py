@@ -195,9 +195,9 @@ def reproduce(
     """The paper's evaluation in simulation: train, select K = 3, fly every method x
     environment x trajectory x seed, write report.md / report.html with Table I and figures.
     A run into an existing OUT reuses what matches (the bank when its settings do)."""
-    from cnmhe.experiments import EXECUTORS
     from cnmhe.experiments._reproduce import plan
     from cnmhe.experiments._reproduce import reproduce as run
+    from cnmhe.runtime import EXECUTORS
     from cnmhe.trajectories import TRAJECTORIES
     from cnmhe.world import context_by_name, environment
 

@@ -15,10 +15,7 @@ from cnmhe.contextual._baselines import kmedian_greedy, random_order
 from cnmhe.contextual._recognizer import RecognizerConfig, fit_prototypes, wind_estimate
 from cnmhe.contextual._switching import BankEstimator
 from cnmhe.dynamics import crazyflie21
-from cnmhe.estimation._weights import WeightMap
 from cnmhe.experiments._methods import Method
-from cnmhe.learning._artifact import load_model
-from cnmhe.learning._nets import build_net
 from cnmhe.learning._train import TRAIN_FRAMES
 from cnmhe.sim import (
     LoopConfig,
@@ -32,12 +29,6 @@ from cnmhe.world import CONTEXTS, context_by_name
 
 VAL_SEED_BASE = 5_000  # V and the recogniser's prototypes: neither training nor test seeds
 METRICS = ("rmse_ape", "max_ape", "force_rmse")
-
-
-def load_net(path):
-    """(net, meta) of a model file."""
-    wm = WeightMap()
-    return load_model(path, lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm))
 
 
 def val_seed(context_index: int, k: int) -> int:

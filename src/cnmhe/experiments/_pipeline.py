@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cnmhe.experiments._executor import run_jobs
 from cnmhe.learning._artifact import read_meta
+from cnmhe.runtime._executor import run_jobs
 from cnmhe.world import CONTEXT_NAMES
 
 
@@ -51,7 +51,8 @@ def train_job(contexts: list[str], config: dict, models_dir: str, checkpoint_dir
 def eval_job(model_files: list[str], seeds: int, seed_base: int | None = None,
              contexts: list[str] | None = None) -> dict:
     """Rows of V (all metrics) for these model files, and own-context wind estimates."""
-    from cnmhe.experiments._contextual import evaluate_table, load_net
+    from cnmhe.experiments._contextual import evaluate_table
+    from cnmhe.learning import load_net
 
     nets, names = [], []
     for f in model_files:

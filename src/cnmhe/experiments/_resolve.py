@@ -25,7 +25,8 @@ def resolve_method(name: str, model=None, bank=None, env=None) -> Method:
         if model is not None or bank is not None:
             raise ValueError("--method base uses no model; drop --model/--bank")
         return base_method()
-    from cnmhe.experiments._contextual import load_net, single_estimator
+    from cnmhe.experiments._contextual import single_estimator
+    from cnmhe.learning import load_net
 
     if name in ("mhe", "neuromhe"):
         if bank is not None:
@@ -55,7 +56,8 @@ def bank_method_from_folder(name: str, root: Path, env=None) -> Method:
     from cnmhe.contextual._bank import load_bank
     from cnmhe.contextual._recognizer import RecognizerConfig
     from cnmhe.dynamics import crazyflie21
-    from cnmhe.experiments._contextual import bank_method, load_net
+    from cnmhe.experiments._contextual import bank_method
+    from cnmhe.learning import load_net
     from cnmhe.world import CONTEXTS
 
     b = load_bank(root)

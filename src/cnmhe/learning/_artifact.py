@@ -14,14 +14,16 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import equinox as eqx
+import jax
 
 import cnmhe
+from cnmhe.estimation import WeightMap
+from cnmhe.io import atomic_write_bytes
+from cnmhe.learning._nets import build_net
 
 FORMAT_VERSION = 1
 # Largest unpacked members read: a model's meta.json takes a few kB (configuration, training
@@ -45,15 +47,11 @@ def save_model(path: str | Path, net, meta: dict) -> Path:
     blob = _weights_bytes(net)
     full = {**meta, "format_version": FORMAT_VERSION, "cnmhe_version": cnmhe.__version__,
             "weights_sha256": hashlib.sha256(blob).hexdigest()}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, "w", zipfile.ZIP_DEFLATED) as z:
-            z.writestr("meta.json", json.dumps(full, indent=1, default=_jsonable))
-            z.writestr("weights.eqx", blob)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("meta.json", json.dumps(full, indent=1, default=_jsonable))
+        z.writestr("weights.eqx", blob)
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 
@@ -130,3 +128,9 @@ def load_model(path: str | Path, skeleton_from_meta) -> tuple[object, dict]:
         raise ValueError(f"model file {path}: the weights do not fit the architecture in its "
                          f"metadata ({exc})") from exc
     return net, meta
+
+
+def load_net(path: str | Path) -> tuple[object, dict]:
+    """(net, meta) of a model file: the network rebuilt from its metadata, then its weights."""
+    wm = WeightMap()
+    return load_model(path, lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm))

@@ -26,10 +26,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._devices import batch_devices, shard_batch
 from cnmhe.dynamics import GRAVITY, VEHICLES, RotorGeometry, VehicleParams, crazyflie21
 from cnmhe.estimation._protocol import DownlinkMeas, FrameInfo
 from cnmhe.io import FlightLog, LogMeta, ResampleReport, resample_log
+from cnmhe.runtime._devices import batch_devices, shard_batch
 
 ESTIMATOR_RATE_HZ = 50.0
 CHUNK_FRAMES = 500  # replay_batch pads to a multiple of this: nearby lengths share a compile
@@ -248,7 +248,7 @@ def replay_batch(estimator, items, chunk: int = CHUNK_FRAMES, batch_size: int | 
                  ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """`replay` over several logs at once (vmapped scans; logs padded by `stack_packets`).
 
-    Each call's logs are split over the CPU devices (`cnmhe._devices.shard_batch`: one core
+    Each call's logs are split over the CPU devices (`cnmhe.runtime._devices.shard_batch`: one core
     each); the estimates are the same as on one device.
 
     Args:

@@ -30,8 +30,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from cnmhe._intervals import few_for_interval, format_mean_interval, mean_interval
-from cnmhe.experiments._logtrain import log_digest
-from cnmhe.experiments._replay import PreparedLog, prepare_log, replay_batch
 from cnmhe.io import (
     LogIssue,
     LogValidationError,
@@ -40,6 +38,8 @@ from cnmhe.io import (
     atomic_write_text,
     read_log,
 )
+from cnmhe.logs._replay import PreparedLog, prepare_log, replay_batch
+from cnmhe.logs._train import log_digest
 
 _NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
 _AXES = ("x", "y", "z")
@@ -250,7 +250,7 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
                                             tag_names), tmp)
         result.files.append(target)
     if plots:
-        from cnmhe.experiments._replay_plots import plot_force_estimates, plot_rmse_bars
+        from cnmhe.logs._plots import plot_force_estimates, plot_rmse_bars
 
         first = log_names[0]
         result.files.append(plot_force_estimates(preps[0], estimates[first], names,

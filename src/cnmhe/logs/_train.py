@@ -29,7 +29,11 @@ import optax
 from cnmhe.dynamics import VehicleParams
 from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._weights import WeightMap
-from cnmhe.experiments._replay import (
+from cnmhe.learning._losses import LossConfig
+from cnmhe.learning._nets import build_net, net_spec
+from cnmhe.learning._online import LearningNeuroMHE
+from cnmhe.learning._train import TrainConfig, TrainResult, optimiser
+from cnmhe.logs._replay import (
     ESTIMATOR_RATE_HZ,
     PreparedLog,
     _as_jax,
@@ -37,10 +41,6 @@ from cnmhe.experiments._replay import (
     pad_packets,
     padded_length,
 )
-from cnmhe.learning._losses import LossConfig
-from cnmhe.learning._nets import build_net, net_spec
-from cnmhe.learning._online import LearningNeuroMHE
-from cnmhe.learning._train import TrainConfig, TrainResult, optimiser
 
 TRAIN_CHUNK = 100  # frames (2 s): a log is flown every episode, so padding costs every time
 

@@ -22,8 +22,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
-# Importing this module imports the `cnmhe` package first, which switches JAX to float64. Every
-# worker unpickles `_run_one` from here before it runs a job, so every worker is float64 too.
+from cnmhe.runtime._setup import configure
+
+# A spawned worker imports nothing of the parent's set-up: `_run_one` calls `configure()` first.
 
 EXECUTORS = ("serial", "local", "ray")
 ExecutorName = Literal["serial", "local", "ray"]
@@ -164,6 +165,7 @@ def _run_one(fn: Callable[..., Any], job: dict) -> tuple[bool, Any]:
     Failures travel as text: exception objects need not be picklable, tracebacks never are.
     """
     try:
+        configure()  # a spawned worker starts bare: the same JAX set-up as its parent
         return True, fn(**job)
     except Exception as exc:
         return False, _describe(exc)

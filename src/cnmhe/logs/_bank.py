@@ -22,11 +22,11 @@ import numpy as np
 from cnmhe.contextual import PerformanceTable, SelectionConfig, plot_table, select_contexts
 from cnmhe.contextual._bank import write_manifest
 from cnmhe.contextual._recognizer import drag_coefficient, fit_prototypes
-from cnmhe.experiments._logset import LogSet, log_context_space, rmse_by_context
-from cnmhe.experiments._logtrain import log_train_config, train_from_logs, training_flights
-from cnmhe.experiments._replay_models import baseline_estimators, model_estimator, replay_config
 from cnmhe.io import atomic_write_text
 from cnmhe.learning._train import TrainConfig, TrainResult, save_trained
+from cnmhe.logs._estimators import baseline_estimators, model_estimator, replay_config
+from cnmhe.logs._logset import LogSet, log_context_space, rmse_by_context
+from cnmhe.logs._train import log_train_config, train_from_logs, training_flights
 
 Progress = Callable[[str, int, int], None]
 
@@ -156,7 +156,7 @@ def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None 
     from cnmhe.contextual._bank import load_bank
     from cnmhe.contextual._recognizer import RecognizerConfig
     from cnmhe.contextual._switching import BankEstimator
-    from cnmhe.experiments._contextual import load_net
+    from cnmhe.learning import load_net
 
     root = Path(root)
     b = load_bank(root)

@@ -22,9 +22,9 @@ import numpy as np
 
 from cnmhe.contextual import ContextSpace
 from cnmhe.dynamics import VehicleParams
-from cnmhe.experiments._replay import PreparedLog, prepare_log, replay_batch
-from cnmhe.experiments._replay_logs import _unique_names, force_rmse, read_logs
-from cnmhe.experiments._replay_models import common_vehicle
+from cnmhe.logs._estimators import common_vehicle
+from cnmhe.logs._replay import PreparedLog, prepare_log, replay_batch
+from cnmhe.logs._replay_logs import _unique_names, force_rmse, read_logs
 
 _LABEL = re.compile(r"^[A-Za-z0-9_\-.]+$")
 

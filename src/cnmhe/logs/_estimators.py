@@ -13,7 +13,7 @@ from cnmhe.dynamics import VehicleParams
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
 from cnmhe.estimation._mhe import MHEConfig
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
-from cnmhe.experiments._replay import vehicle_for_log
+from cnmhe.logs._replay import vehicle_for_log
 
 
 def example_log_paths() -> list[Path]:

@@ -1,0 +1,62 @@
+"""The JAX set-up every entry point asks for: `configure()`.
+
+Importing cnmhe changes nothing in JAX. The command line, the tests, the benchmarks, the scripts
+and every worker process call `configure()` once, first thing, before any array exists:
+- float64 (the MHE's gradient checks and the bit-for-bit reproducibility need it);
+- one JAX CPU device per usable core, so batched replays use every core (`_devices.py`; this
+  can only be chosen before the JAX backend starts);
+- a persistent compilation cache, so the next run and every worker reuse compiled loops
+  (CNMHE_JAX_CACHE="" switches it off, another path moves it).
+A library user who builds on cnmhe calls it too (`cnmhe.configure()`).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import jax
+
+from cnmhe.runtime._devices import configure_cpu_devices
+
+CACHE_ENV = "CNMHE_JAX_CACHE"
+DEFAULT_CACHE = Path("~/.cache/cnmhe/jax")
+
+
+@dataclass(frozen=True)
+class Runtime:
+    """What `configure()` set: float64, the CPU device count it asked for (None: JAX's
+    default), and the compilation cache folder (None: off)."""
+
+    x64: bool
+    cpu_devices: int | None
+    cache_dir: str | None
+
+
+_configured: Runtime | None = None
+
+
+def cache_dir(environ=None) -> str | None:
+    """The compilation cache folder from CNMHE_JAX_CACHE (unset: ~/.cache/cnmhe/jax; "": off)."""
+    environ = os.environ if environ is None else environ
+    value = environ.get(CACHE_ENV)
+    if value is None:
+        return str(DEFAULT_CACHE.expanduser())
+    return value or None
+
+
+def configure(*, x64: bool = True) -> Runtime:
+    """Set up JAX for cnmhe (see the module docstring). Idempotent: later calls return what the
+    first one set."""
+    global _configured  # one process, one JAX set-up: the state JAX itself keeps
+    if _configured is not None:
+        return _configured
+    devices = configure_cpu_devices()
+    jax.config.update("jax_enable_x64", x64)
+    folder = cache_dir()
+    if folder:
+        jax.config.update("jax_compilation_cache_dir", folder)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+    _configured = Runtime(x64=x64, cpu_devices=devices, cache_dir=folder)
+    return _configured
