@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from cnmhe.contextual import PerformanceTable
-from cnmhe.contextual._bank import load_bank, write_manifest
+from cnmhe.contextual import BankManifest, load_bank, write_manifest
 from cnmhe.estimation._weights import WeightMap
 from cnmhe.learning._artifact import load_model, read_meta, save_model
 from cnmhe.learning._nets import build_net
@@ -87,7 +87,10 @@ def bank(tmp_path):
         make_model(tmp_path / "models" / f"{c}.cnmhe", context=c, seed=i)
     V = PerformanceTable(np.array([[0.01, 0.05], [0.02, 0.03]]), tuple(names), tuple(names),
                          metric="rmse_ape", seeds=(0,), command="test")
-    write_manifest(tmp_path, names, table=V, selection={"gp": {"names": names}}, budget=2)
+    write_manifest(tmp_path, BankManifest(source="sim", models=tuple(names),
+                                          space_contexts=tuple(names), budget=2, full=False,
+                                          recognizer=None, selection={"gp": {"names": names}}),
+                   table=V)
     return tmp_path
 
 

@@ -37,20 +37,26 @@ def test_fly_writes_metrics_log_and_pictures(tmp_path):
         assert (out / png).stat().st_size > 10_000
 
 
+def _words(text: str) -> str:
+    """A message as one line of words (Typer boxes a usage error and wraps it)."""
+    return " ".join(text.replace("\u2502", " ").split())
+
+
 @pytest.mark.parametrize("args,match", [
     (["--env", "4"], "allowed: [1, 2, 3]"),
-    (["--trajectory", "circle"], "allowed: hover, square, figure8, line"),
-    (["--method", "pid"], "allowed: base"),
+    (["--trajectory", "circle"], "'circle' is not one of 'hover', 'square', 'figure8', 'line'"),
+    (["--method", "pid"], "'pid' is not one of 'base', 'mhe', 'neuromhe'"),
+    (["--vehicle", "x9"], "'x9' is not one of 'crazyflie21'"),
     (["--context", "storm"], "no_wind"),
     (["--seed", "-1"], "--seed"),
-    (["--loss", "1.0"], "--loss 1.0: a packet-loss probability lies in [0, 1)"),
+    (["--packet-loss", "1.0"], "--packet-loss 1.0: a probability lies in [0, 1)"),
     (["--latency", "-0.1"], "--latency -0.1: give a latency >= 0 s"),
     (["--method", "base", "--model", "m.eqx"], "uses no model"),
 ])
 def test_bad_input_is_named(args, match):
     r = runner.invoke(app, ["fly", *args])
     assert r.exit_code == 2
-    assert match in " ".join(r.stderr.split())  # errors go to standard error
+    assert match in _words(r.stderr)  # errors go to standard error
     assert "Config" not in r.stderr  # in the user's words, not an internal class
 
 
@@ -71,10 +77,10 @@ def test_select_and_train_refuse_bad_input(tmp_path):
                             "serial"])
     assert r.exit_code == 2 and "1..13" in " ".join(r.output.split())
     r = runner.invoke(app, ["select", "--executor", "slurm"])
-    assert r.exit_code == 2 and "serial, local, ray" in r.output
+    assert r.exit_code == 2 and "'slurm' is not one of 'serial', 'local', 'ray'" in _words(r.output)
     r = runner.invoke(app, ["train", "--context", "monsoon"])
     assert r.exit_code == 2 and "no_wind" in r.output
     r = runner.invoke(app, ["train", "--context", "no_wind", "--loss", "vibes"])
-    assert r.exit_code == 2 and "supervised" in r.output
+    assert r.exit_code == 2 and "'vibes' is not one of 'paper', 'blend'" in _words(r.output)
     r = runner.invoke(app, ["table", str(tmp_path)])
     assert r.exit_code == 2 and "no manifest.json" in " ".join(r.output.split())

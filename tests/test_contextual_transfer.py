@@ -181,8 +181,9 @@ runner = CliRunner()
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--selector", "bayes"], ["--selector 'bayes'", "paper, fitted, transfer"]),
-    (["--alpha", "steep"], ["--alpha 'steep'", "paper, fitted"]),
+    (["--selector", "bayes"], ["'--selector'", "'bayes' is not one of 'paper', 'fitted', "
+                                               "'transfer'"]),
+    (["--alpha", "steep"], ["'--alpha'", "'steep' is not one of 'paper', 'fitted'"]),
     (["--selector", "transfer", "--alpha", "paper"], ["contradicts", "give only one"]),
 ])
 def test_select_refuses_a_bad_selector(tmp_path, args, words):
@@ -190,28 +191,32 @@ def test_select_refuses_a_bad_selector(tmp_path, args, words):
 
     r = runner.invoke(app, ["select", "--out", str(tmp_path / "bank"), *args])
     assert r.exit_code == 2
-    err = " ".join(r.stderr.split())
+    err = " ".join(r.stderr.replace("\u2502", " ").split())  # Typer boxes usage errors
     assert all(w in err for w in words), err
     assert not (tmp_path / "bank").exists()  # refused before any work
 
 
 def test_alpha_is_the_older_spelling_of_selector():
     from cnmhe.cli._models import _selection_config
+    from cnmhe.cli._options import AlphaMode, Selector
     from cnmhe.contextual import DEFAULT_SELECTOR
 
     assert _selection_config(None, None, 1.0).selector == DEFAULT_SELECTOR == "fitted"
-    assert _selection_config(None, "fitted", 1.0) == SelectionConfig.from_selector("fitted")
-    assert _selection_config("paper", "paper", 0.5) == SelectionConfig(beta=0.5)
-    assert _selection_config("transfer", None, 1.0).transfer == TransferConfig()
+    assert (_selection_config(None, AlphaMode.fitted, 1.0)
+            == SelectionConfig.from_selector("fitted"))
+    assert _selection_config(Selector.paper, AlphaMode.paper, 0.5) == SelectionConfig(beta=0.5)
+    assert _selection_config(Selector.transfer, None, 1.0).transfer == TransferConfig()
 
 
 def test_manifest_records_the_selector(tmp_path):
-    from cnmhe.contextual._bank import write_manifest
+    from cnmhe.contextual import BankManifest, write_manifest
 
     (tmp_path / "models").mkdir()
     (tmp_path / "models" / "c0.cnmhe").write_bytes(b"model")
     cfg = SelectionConfig.from_selector("transfer")
-    write_manifest(tmp_path, ["c0"], selector=cfg.as_dict())
+    write_manifest(tmp_path, BankManifest(source="sim", models=("c0",), space_contexts=("c0",),
+                                          budget=1, full=False, recognizer=None,
+                                          selector=cfg.as_dict()))
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["selector"] == {"selector": "transfer", "first": "prior", "sense": "loss",
                                     "kappa": 0.0}
@@ -238,7 +243,7 @@ def test_the_report_retraces_a_bank_by_its_recorded_selector():
     V = representable_table(space) + 0.02 * np.random.default_rng(1).standard_normal((13, 13))
     table = PerformanceTable(V, space.names, space.names, "loss")
     for cfg in (SelectionConfig.from_selector("transfer"), SelectionConfig()):
-        trace = _trace_from_manifest({"selector": cfg.as_dict()}, space, table, 4)
+        trace = _trace_from_manifest(cfg.as_dict(), space, table, 4)
         assert trace.config == cfg
         assert trace.order == select_contexts(space, 4, lambda i: V[i], cfg).order
     assert _trace_from_manifest({}, space, table, 2).config == SelectionConfig()

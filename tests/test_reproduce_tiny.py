@@ -67,10 +67,11 @@ def test_bank_table_and_selection(runs):
     assert bank.contexts == ["no_wind", "headwind_high"]
     V = np.asarray(bank.table.values)
     assert V.shape == (2, 2) and np.all(np.isfinite(V)) and np.all(V > 0)
-    sel = bank.manifest["selection"]
+    sel = bank.manifest.selection
     assert set(sel) == {"gp", "random", "kmedian"}
     assert sorted(sel["gp"]["names"]) == ["headwind_high", "no_wind"]
-    assert len(bank.manifest["recognizer"]["prototypes"]) == 13
+    assert bank.manifest.source == "sim" and bank.manifest.full and bank.manifest.budget == 2
+    assert len(bank.manifest.recognizer.prototypes) == 13
 
 
 def test_every_method_flew_every_seed_and_the_report_shows_them(runs):

@@ -5,19 +5,25 @@ from __future__ import annotations
 import typer
 from rich.console import Console
 from rich.markup import escape
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
 
 from cnmhe.runtime import configure
+
+# The command line sets JAX up as its first act, before any command module imports the numerical
+# packages (every cli module imports this one first): float64, CPU devices, compile cache.
+configure()
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Contextual NeuroMHE: wind estimation and control for quadrotors.")
 console = Console()
 err_console = Console(stderr=True)  # errors, warnings and progress: stdout keeps the results
-
-
-@app.callback()
-def _set_up() -> None:
-    """Contextual NeuroMHE: wind estimation and control for quadrotors."""
-    configure()  # before any command builds an array: float64, CPU devices, compile cache
 
 
 def _fail(msg: str) -> None:
@@ -30,15 +36,6 @@ def _warn(msg: str) -> None:
     err_console.print(f"[yellow]warning:[/] {escape(msg)}", soft_wrap=True)
 
 
-def _progress():
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
+def _progress() -> Progress:
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                     TimeElapsedColumn(), TimeRemainingColumn(), console=err_console)

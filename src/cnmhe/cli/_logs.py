@@ -2,15 +2,40 @@
 
 from __future__ import annotations
 
+import sys
 import time
+import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import typer
 from rich.table import Table
 
+from cnmhe._intervals import format_mean_interval
 from cnmhe.cli._app import _fail, _progress, _warn, app, console, err_console
+from cnmhe.cli._options import RecogniseFrom
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
+from cnmhe.cli._tables import print_table
+from cnmhe.contextual import load_bank
+from cnmhe.io import LogValidationError, ValidationConfig
+from cnmhe.learning import LossConfig, TrainConfig
+from cnmhe.logs import (
+    bank_estimator_from_folder,
+    baseline_estimators,
+    check_log_folder,
+    common_vehicle,
+    default_log_config,
+    example_log_paths,
+    load_log_set,
+    log_train_config,
+    model_estimator,
+    read_logs,
+    replay_logs,
+    select_from_logs,
+    train_on_logs,
+    training_digests,
+)
 
 
 def max_log_rows_option():
@@ -25,8 +50,6 @@ def max_log_mb_option():
 
 def log_limits(max_log_rows: int | None, max_log_mb: float | None):
     """The validation settings of --max-log-rows / --max-log-mb (None: the defaults)."""
-    from cnmhe.io import ValidationConfig
-
     if max_log_rows is not None and max_log_rows < 1:
         _fail(f"--max-log-rows {max_log_rows}: give a positive number of rows")
     if max_log_mb is not None and not max_log_mb > 0:
@@ -48,9 +71,9 @@ def replay(
     model: Path = typer.Option(None, help="trained model file: replay its NeuroMHE too"),
     bank: Path = typer.Option(None, help="model bank folder (`cnmhe select`, from logs or the "
                                          "simulator): replay the contextual bank too"),
-    recognise_from: str = typer.Option("window", help="with --bank: the force the recogniser "
-                                                      "reads: window (the MHE window's model "
-                                                      "residual) or estimate (the bank's own)"),
+    recognise_from: RecogniseFrom = typer.Option(
+        RecogniseFrom.window, help="with --bank: the force the recogniser reads: window (the "
+                                   "MHE window's model residual) or estimate (the bank's own)"),
     exact: bool = typer.Option(False, help="run the MHEs in the training setting (3 Gauss-Newton "
                                            "iterations, tol 1e-9) instead of the faster "
                                            "deployed one (2, 1e-6; the same force)"),
@@ -66,19 +89,6 @@ def replay(
     hand-tuned fixed-weight MHE, plus --model's NeuroMHE and --bank's contextual NeuroMHE,
     which recognises the context online and switches models) and write per-log estimates
     (Parquet), summary.json / summary.md (force RMSE per flight and context) and plots."""
-    import warnings
-
-    from cnmhe._intervals import format_mean_interval
-    from cnmhe.io import LogValidationError
-    from cnmhe.logs._estimators import (
-        baseline_estimators,
-        common_vehicle,
-        example_log_paths,
-        model_estimator,
-        training_digests,
-    )
-    from cnmhe.logs._replay_logs import read_logs, replay_logs
-
     paths = list(logs or [])
     if example:
         paths += example_log_paths()
@@ -98,11 +108,8 @@ def replay(
             name, est = model_estimator(model, vehicle, exact=exact)
             ests[name], seen[name] = est, training_digests(model)
         if bank is not None:
-            from cnmhe.contextual._bank import load_bank
-            from cnmhe.logs._bank import bank_estimator_from_folder
-
-            name, est = bank_estimator_from_folder(bank, vehicle, recognise_from=recognise_from,
-                                                   exact=exact)
+            name, est = bank_estimator_from_folder(bank, vehicle, exact=exact,
+                                                   recognise_from=recognise_from.value)
             ests[name], seen[name] = est, training_digests(*load_bank(bank).files)
     except LogValidationError as exc:
         _fail(str(exc))
@@ -151,11 +158,6 @@ def replay(
 
 
 def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=None):
-    import warnings
-
-    from cnmhe.io import LogValidationError
-    from cnmhe.logs._logset import load_log_set
-    from cnmhe.logs._train import check_log_folder
 
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -176,10 +178,6 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=No
 
 
 def _log_config(episodes: int, net: str, lr: float, loss: str):
-    from dataclasses import replace
-
-    from cnmhe.learning._losses import LossConfig
-    from cnmhe.logs._train import default_log_config, log_train_config
 
     try:
         cfg = default_log_config(episodes, net, lr)
@@ -195,8 +193,6 @@ def _mN(v) -> str:
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
                           lr: float, holdout: int, loss: str, config=None) -> None:
     """`cnmhe train --logs DIR --context NAME` (`config`: validation settings and limits)."""
-    from cnmhe.logs._bank import train_on_logs
-
     ls = _load_set(folder, holdout, config=config)
     cfg = _log_config(episodes, net, lr, loss)
     if context not in ls.contexts:
@@ -226,13 +222,8 @@ def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: in
                            holdout: int, selection, loss: str, contexts: str | None,
                            config=None) -> None:
     """`cnmhe select --logs DIR --budget K` (`config`: validation settings and limits)."""
-    import sys
-
-    from cnmhe.cli._models import _print_table
-    from cnmhe.logs._bank import select_from_logs
-
     ls = _load_set(folder, holdout, contexts, config)
-    cfg = _log_config(episodes, "weightnet", 1e-4, loss)
+    cfg = _log_config(episodes, "weightnet", TrainConfig().lr, loss)
     t0 = time.perf_counter()
     with _progress() as bar:
         task = bar.add_task("selecting", total=None)
@@ -243,8 +234,8 @@ def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: in
                                    say=lambda m: bar.console.log(m))
         except ValueError as exc:
             _fail(str(exc))
-    console.print(f"picks (selector {res['trace'].config.selector}, K={budget}) over "
-                  f"{len(ls.contexts)} contexts: {res['picks']} "
+    console.print(f"picks (selector {res.trace.config.selector}, K={budget}) over "
+                  f"{len(ls.contexts)} contexts: {res.picks} "
                   f"({time.perf_counter() - t0:.0f} s)")
-    _print_table(res["table"], {f"{n} (baseline)": r for n, r in res["baselines"].items()})
+    print_table(res.table, {f"{n} (baseline)": r for n, r in res.baselines.items()})
     console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")

@@ -28,6 +28,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Literal
 
+from cnmhe.cli._app import _fail
 from cnmhe.io import process_alive
 
 Mode = Literal["replace", "update"]
@@ -158,8 +159,6 @@ def _swap_into_place(staging: Path, out: Path) -> None:
 def claim(out: str | os.PathLike, mode: Mode, force: bool = False) -> Iterator[Path]:
     """`output_folder` for a CLI command: a folder that cannot be held is a clean error (exit
     2, message on standard error), not a traceback."""
-    from cnmhe.cli._app import _fail
-
     cm = output_folder(out, mode, force=force)
     try:
         dest = cm.__enter__()

@@ -2,15 +2,36 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
+import numpy as np
 import typer
 from rich.table import Table
 
 from cnmhe.cli._app import _fail, _progress, _warn, app, console, err_console
+from cnmhe.cli._options import Executor, Layout, Method, Trajectory, Vehicle
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
+from cnmhe.contextual import load_bank
+from cnmhe.dynamics import vehicle as get_vehicle
+from cnmhe.experiments import (
+    evaluate_grid,
+    fly_one,
+    format_table,
+    grid_flights,
+    loop_config,
+    plan_reproduction,
+    recognition_study,
+    reproduce_run,
+    resolve_method,
+    summarize,
+    write_flight,
+)
+from cnmhe.io import atomic_write_text
+from cnmhe.sim import environment_scenario, training_scenario
+from cnmhe.world import CONTEXTS, ENVIRONMENTS, context_by_name, environment
 
 FORCE = typer.Option(False, "--force", help="replace OUT if it already holds a run's files")
 
@@ -18,8 +39,6 @@ FORCE = typer.Option(False, "--force", help="replace OUT if it already holds a r
 @app.command()
 def contexts():
     """List the 13 training contexts of the paper."""
-    from cnmhe.world import CONTEXTS
-
     t = Table(title="training contexts (straight line along +x through one fan's jet)")
     for col in ("index", "name", "direction", "level", "speed at the line [m/s]"):
         t.add_column(col)
@@ -31,8 +50,6 @@ def contexts():
 @app.command()
 def envs():
     """List the three test environments and their quadrant contexts."""
-    from cnmhe.world import CONTEXTS, ENVIRONMENTS
-
     t = Table(title="test environments (1.5 m x 1.5 m x 1 m)")
     for col in ("env", "fans", "quadrants (x-,y-) (x+,y-) (x+,y+) (x-,y+)"):
         t.add_column(col)
@@ -45,19 +62,21 @@ def envs():
 @app.command()
 def fly(
     env: int = typer.Option(3, "--env", help="test environment: 1, 2 or 3"),
-    trajectory: str = typer.Option("figure8", help="hover, square, figure8 or line"),
-    method: str = typer.Option("base", help="base, mhe, neuromhe, one, k, full, random-k, "
-                                            "kmedian-k"),
+    trajectory: Trajectory = typer.Option(Trajectory.figure8, help="reference path"),
+    method: Method = typer.Option(Method.base, help="base (EKF + Lee), mhe, neuromhe (--model), "
+                                                    "or a bank's one, k, full, random-k, "
+                                                    "kmedian-k (--bank)"),
     context: str = typer.Option(None, help="fly in one training context's wind instead of the "
                                            "environment's fans (see `cnmhe contexts`)"),
     corner: int = typer.Option(0, help="hover start corner 0..3"),
     seed: int = typer.Option(0, help="random seed (sensor noise, turbulence, packet loss)"),
     model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
     bank: Path = typer.Option(None, help="model bank folder (one, k, full, random-k, kmedian-k)"),
-    vehicle: str = typer.Option("crazyflie21", help="vehicle parameter set"),
-    layout: str = typer.Option("x", help="rotor layout: x (Crazyflie) or plus (the paper's "
-                                         "printed allocation matrix)"),
-    loss: float = typer.Option(0.0, help="radio packet-loss probability per 50 Hz packet"),
+    vehicle: Vehicle = typer.Option(Vehicle.crazyflie21, help="vehicle parameter set"),
+    layout: Layout = typer.Option(Layout.x, help="rotor layout: x (Crazyflie) or plus (the "
+                                                 "paper's printed allocation matrix)"),
+    packet_loss: float = typer.Option(0.0, "--packet-loss", help="radio packet-loss "
+                                                                 "probability per 50 Hz packet"),
     latency: float = typer.Option(0.02, help="radio latency each way, s (whole 20 ms frames, "
                                              "at most 1.28 s; beyond 0.1 s the flight is "
                                              "flagged)"),
@@ -65,63 +84,41 @@ def fly(
     force: bool = FORCE,
 ):
     """Fly one simulated flight and write metrics.json, flight.parquet and pictures."""
-    from cnmhe.experiments import check_method
-    from cnmhe.trajectories import TRAJECTORIES
-    from cnmhe.world import context_by_name, environment
-
+    traj, name = trajectory.value, method.value
     try:
-        environment(env)
-        if trajectory not in TRAJECTORIES:
-            raise ValueError(f"unknown trajectory {trajectory!r}; allowed: "
-                             f"{', '.join(TRAJECTORIES)}")
-        check_method(method)
+        env_ = environment(env)
         if context is not None:
             context_by_name(context)
         if seed < 0:
             raise ValueError(f"--seed must be >= 0, got {seed}")
-        if not 0.0 <= loss < 1.0:
-            raise ValueError(f"--loss {loss}: a packet-loss probability lies in [0, 1)")
+        if not 0.0 <= packet_loss < 1.0:
+            raise ValueError(f"--packet-loss {packet_loss}: a probability lies in [0, 1)")
         if not latency >= 0.0:
             raise ValueError(f"--latency {latency}: give a latency >= 0 s")
-        out = out or Path("runs") / f"fly-env{env}-{trajectory}-{method}-s{seed}"
+        out = out or Path("runs") / f"fly-env{env}-{traj}-{name}-s{seed}"
         check_output_folder(out, "replace", force=force)
-    except ValueError as exc:
-        _fail(str(exc))
-
-    from cnmhe.experiments._fly import fly as fly_one
-    from cnmhe.experiments._fly import write_flight
-    from cnmhe.experiments._resolve import resolve_method
-    from cnmhe.sim import environment_scenario, training_scenario
-
-    try:
-        from cnmhe.world import environment as _env
-
-        m = resolve_method(method, model=model, bank=bank, env=_env(env))
-        from cnmhe.dynamics import vehicle as get_vehicle
-        from cnmhe.experiments._fly import loop_config
-
-        params = get_vehicle(vehicle, layout)
-        cfg = loop_config(m, params=params, loss_prob=loss, uplink_latency_s=latency,
+        m = resolve_method(name, model=model, bank=bank, env=env_)
+        params = get_vehicle(vehicle.value, layout.value)
+        cfg = loop_config(m, params=params, loss_prob=packet_loss, uplink_latency_s=latency,
                           downlink_latency_s=latency)
-        if trajectory == "line":
+        if traj == "line":
             sc = training_scenario(context or "no_wind", params=params)
         else:
-            sc = environment_scenario(env, trajectory, corner=corner, context=context,
-                                      params=params)
+            sc = environment_scenario(env, traj, corner=corner, context=context, params=params)
     except ValueError as exc:
         _fail(str(exc))
     t0 = time.perf_counter()
     with _claim(out, "replace", force) as dest:
         with _progress() as bar:
-            task = bar.add_task(f"{trajectory} in env {env} ({method}; the first chunk "
-                                "compiles)", total=int(sc.ref_p.shape[0]))
+            task = bar.add_task(f"{traj} in env {env} ({name}; the first chunk compiles)",
+                                total=int(sc.ref_p.shape[0]))
             result = fly_one(m, sc, seed, cfg=cfg,
                              progress=lambda done, total: bar.update(task, completed=done))
         wall = time.perf_counter() - t0
-        meta = {"env": env, "trajectory": trajectory, "method": method, "context": context,
-                "seed": seed, "corner": corner, "vehicle": vehicle, "layout": layout,
-                "loss_prob": loss, "latency_s": latency, "wall_s": round(wall, 3)}
-        title = f"env {env}, {trajectory}, {method}" + (f", {context}" if context else "")
+        meta = {"env": env, "trajectory": traj, "method": name, "context": context,
+                "seed": seed, "corner": corner, "vehicle": vehicle.value, "layout": layout.value,
+                "loss_prob": packet_loss, "latency_s": latency, "wall_s": round(wall, 3)}
+        title = f"env {env}, {traj}, {name}" + (f", {context}" if context else "")
         field = sc.field
         fans = [(field.fans.position_w[i], field.fans.direction_w[i])
                 for i in range(field.n_fans) if float(field.fans.outlet_speed[i]) > 0]
@@ -132,7 +129,7 @@ def fly(
 
 @app.command()
 def evaluate(
-    method: str = typer.Option("base", help="method to evaluate"),
+    method: Method = typer.Option(Method.base, help="method to evaluate"),
     seeds: int = typer.Option(5, help="seeds per cell (hover: per corner)"),
     envs: str = typer.Option("1,2,3", help="comma-separated environments"),
     model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
@@ -142,32 +139,25 @@ def evaluate(
 ):
     """Fly a method over environments x {hover (4 corners), square, figure-8} x seeds and write
     rows.json and table.md (RMSE APE and max APE, mean and 95 % interval over seeds)."""
-    import json
-
-    from cnmhe.experiments._grid import evaluate as run_grid
-    from cnmhe.experiments._grid import format_table, grid_flights, summarize
-    from cnmhe.experiments._resolve import resolve_method
-    from cnmhe.world import environment
-
     try:
         env_list = [int(x) for x in envs.split(",") if x.strip()]
         for e in env_list:
             environment(e)
         if seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {seeds}")
-        m = resolve_method(method, model=model, bank=bank)
+        m = resolve_method(method.value, model=model, bank=bank)
         check_output_folder(out, "replace", force=force)
     except ValueError as exc:
         _fail(str(exc))
     flights = grid_flights(env_list, seeds=range(seeds))
     with _claim(out, "replace", force) as dest:
         with _progress() as bar:
-            task = bar.add_task(f"{method}: {len(flights)} flights", total=len(flights))
-            rows, _ = run_grid(m, flights, progress=lambda d, n: bar.update(task, completed=d))
+            task = bar.add_task(f"{m.name}: {len(flights)} flights", total=len(flights))
+            rows, _ = evaluate_grid(m, flights,
+                                    progress=lambda d, n: bar.update(task, completed=d))
         tables = "\n\n".join([
-            format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {method}, {seeds} seeds"),
-            format_table(summarize(rows, "max_ape"), f"max APE [m], {method}, {seeds} seeds")])
-        from cnmhe.io import atomic_write_text
+            format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {m.name}, {seeds} seeds"),
+            format_table(summarize(rows, "max_ape"), f"max APE [m], {m.name}, {seeds} seeds")])
 
         atomic_write_text(dest / "rows.json", json.dumps(rows, indent=1))
         atomic_write_text(dest / "table.md", tables + "\n")
@@ -180,7 +170,7 @@ def reproduce(
     quick: bool = typer.Option(False, help="shorter training and fewer seeds (same methods, "
                                            "same grid)"),
     out: Path = typer.Option(Path("runs/reproduce"), help="output folder"),
-    executor: str = typer.Option("local", help="serial, local (processes) or ray"),
+    executor: Executor = typer.Option(Executor.local, help="serial, local (processes) or ray"),
     workers: int = typer.Option(2, help="parallel jobs"),
     seeds: int = typer.Option(None, help="flight seeds per cell (default 5, quick 3)"),
     contexts: str = typer.Option(None, help="comma-separated training contexts (default the "
@@ -195,16 +185,8 @@ def reproduce(
     """The paper's evaluation in simulation: train, select K = 3, fly every method x
     environment x trajectory x seed, write report.md / report.html with Table I and figures.
     A run into an existing OUT reuses what matches (the bank when its settings do)."""
-    from cnmhe.experiments._reproduce import plan
-    from cnmhe.experiments._reproduce import reproduce as run
-    from cnmhe.runtime import EXECUTORS
-    from cnmhe.trajectories import TRAJECTORIES
-    from cnmhe.world import context_by_name, environment
-
     overrides: dict = {"budget": budget}
     try:
-        if executor not in EXECUTORS:
-            raise ValueError(f"--executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
         if seeds is not None and seeds < 2:
             raise ValueError(f"--seeds must be >= 2 (3 or more give intervals), got {seeds}")
         if contexts is not None:
@@ -214,7 +196,7 @@ def reproduce(
             overrides["envs"] = [environment(int(e)).index for e in envs.split(",") if e.strip()]
         if trajectories is not None:
             overrides["trajectories"] = [t.strip() for t in trajectories.split(",") if t.strip()]
-            bad = [t for t in overrides["trajectories"] if t not in TRAJECTORIES or t == "line"]
+            bad = [t for t in overrides["trajectories"] if t not in ("hover", "square", "figure8")]
             if bad:
                 raise ValueError(f"--trajectories {bad[0]!r}; allowed: hover, square, figure8")
         for flag, value in (("episodes", episodes), ("samples", samples)):
@@ -222,7 +204,7 @@ def reproduce(
                 if value < 1:
                     raise ValueError(f"--{flag} must be >= 1, got {value}")
                 overrides[flag] = value
-        plan(quick, seeds, **overrides)
+        plan_reproduction(quick, seeds, **overrides)
         check_output_folder(out, "update")
     except ValueError as exc:
         _fail(str(exc).replace("reproduce: budget", "--budget"))
@@ -238,8 +220,8 @@ def reproduce(
             bar.update(task, completed=done, total=total)
 
         try:
-            run(out, quick=quick, seeds=seeds, executor=executor, workers=workers, say=say,
-                bar=flights, **overrides)
+            reproduce_run(out, quick=quick, seeds=seeds, executor=executor.value,
+                          workers=workers, say=say, bar=flights, **overrides)
         except ValueError as exc:
             _fail(str(exc))
     console.print(f"done in {time.perf_counter() - t0:.0f} s: report at {out}/report.md and "
@@ -255,14 +237,9 @@ def recognition(
 ):
     """Confusion matrix of the online recogniser on held-out training flights of every context
     (in-jet frames): OUT/recognition.json and OUT/recognition.png."""
-    import numpy as np
-
-    from cnmhe.experiments._recognition import recognition_study
-
     try:
         if seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {seeds}")
-        from cnmhe.contextual._bank import load_bank
 
         load_bank(bank)
         check_output_folder(out, "replace", force=force)

@@ -13,6 +13,17 @@ from cnmhe.contextual._acquisition import (
     fit_alpha,
     observed_best_loss,
 )
+from cnmhe.contextual._bank import (
+    BANK_FORMAT,
+    SOURCES,
+    BankManifest,
+    ModelBank,
+    RecognizerRecord,
+    SourceKind,
+    file_sha256,
+    load_bank,
+    write_manifest,
+)
 from cnmhe.contextual._baselines import (
     StudyResult,
     brute_force,
@@ -23,8 +34,20 @@ from cnmhe.contextual._baselines import (
     random_order,
     selection_study,
 )
+from cnmhe.contextual._build import RULES, BankResult, BankSource, build_bank, choose_contexts
 from cnmhe.contextual._gain import expected_gain, expected_improvement, prior_first_pick
 from cnmhe.contextual._gp import GPConfig, GPPrediction, gp_predict, target_standardisation
+from cnmhe.contextual._recognizer import (
+    RecognizerConfig,
+    RecState,
+    drag_coefficient,
+    fit_prototypes,
+    quadrant_context,
+    rec_init,
+    rec_step,
+    wind_estimate,
+    window_force,
+)
 from cnmhe.contextual._selection import (
     ALPHA_MODES,
     DEFAULT_SELECTOR,
@@ -43,6 +66,7 @@ from cnmhe.contextual._space import (
     ContextSpace,
     pairwise_distances,
 )
+from cnmhe.contextual._switching import BankEstimator, BankState
 from cnmhe.contextual._table import PerformanceTable, plot_table
 from cnmhe.contextual._transfer import (
     TRANSFER_MAX_CONTEXTS,
@@ -53,6 +77,11 @@ from cnmhe.contextual._transfer import (
 )
 
 __all__ = [
+    "BANK_FORMAT", "RULES", "SOURCES", "BankManifest", "BankResult", "BankSource", "ModelBank",
+    "RecognizerRecord", "SourceKind", "build_bank", "choose_contexts", "file_sha256",
+    "load_bank", "write_manifest", "BankEstimator", "BankState", "RecState", "RecognizerConfig",
+    "drag_coefficient", "fit_prototypes", "quadrant_context", "rec_init", "rec_step",
+    "wind_estimate", "window_force",
     "ALPHA_MODES", "ALPHA_PAPER", "BETA_PAPER", "DEFAULT_SELECTOR", "DIRECTIONS", "EMBEDDINGS",
     "FIRST_PICKS", "LEVELS", "MAX_CONTEXTS", "SELECTORS", "SENSES", "TRANSFER_MAX_CONTEXTS",
     "UNTRAINED_LOSS", "ContextSpace", "GPConfig", "GPPrediction", "PerformanceTable",

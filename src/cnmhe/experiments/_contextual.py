@@ -16,7 +16,7 @@ from cnmhe.contextual._recognizer import RecognizerConfig, fit_prototypes, wind_
 from cnmhe.contextual._switching import BankEstimator
 from cnmhe.dynamics import crazyflie21
 from cnmhe.experiments._methods import Method
-from cnmhe.learning._train import TRAIN_FRAMES
+from cnmhe.experiments._simtrain import TRAIN_FRAMES
 from cnmhe.sim import (
     LoopConfig,
     sim_keys,
@@ -124,22 +124,6 @@ def fitted_recognizer(extras: dict) -> RecognizerConfig:
                             true_wind=extras["true_winds"],
                             fallback=np.asarray(nominal.prototypes))
     return eqx.tree_at(lambda r: r.prototypes, nominal, jax.numpy.asarray(protos))
-
-
-def choose_contexts(how: str, V: PerformanceTable, budget: int, *,
-                    space: ContextSpace | None = None, seed: int = 0,
-                    config: SelectionConfig | None = None):
-    """K context indices by "gp" (Algorithm 1 on the rows of V), "random" or "kmedian"."""
-    space = space or ContextSpace.paper()
-    if how == "gp":
-        full = np.asarray(V.values)
-        trace = select_contexts(space, budget, lambda i: full[i], config or SelectionConfig())
-        return list(trace.order), trace
-    if how == "random":
-        return list(random_order(space.n, seed)[:budget]), None
-    if how == "kmedian":
-        return list(kmedian_greedy(np.asarray(space.embedding), budget)), None
-    raise ValueError(f"unknown selection {how!r}; allowed: gp, random, kmedian")
 
 
 def bank_method(name: str, nets_by_context: dict, V: PerformanceTable, picks: list[str], *,

@@ -17,9 +17,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from cnmhe.contextual import BankManifest, PerformanceTable, write_manifest
+from cnmhe.estimation import WeightMap
 from cnmhe.experiments._fly import fly, loop_config
 from cnmhe.experiments._methods import Method
+from cnmhe.learning import build_net, net_spec, save_model
 from cnmhe.sim import Scenario, compiled_programs
+from cnmhe.world import CONTEXTS
 
 LOSSES: tuple[float, ...] = (0.0, 0.3, 0.5, 0.7)
 
@@ -92,13 +96,6 @@ def untrained_bank(root: str | Path, contexts: Sequence[str] = ("no_wind", "head
     is drawn uniformly from [0.05, 0.15] m with `seed`, and the GP selection is the contexts in
     the order given, so `--method k` with budget len(contexts) flies all of them.
     """
-    from cnmhe.contextual import PerformanceTable
-    from cnmhe.contextual._bank import write_manifest
-    from cnmhe.estimation._weights import WeightMap
-    from cnmhe.learning._artifact import save_model
-    from cnmhe.learning._nets import build_net, net_spec
-    from cnmhe.world import CONTEXTS
-
     root = Path(root)
     (root / "models").mkdir(parents=True, exist_ok=True)
     names = list(contexts)
@@ -110,6 +107,8 @@ def untrained_bank(root: str | Path, contexts: Sequence[str] = ("no_wind", "head
     V = np.random.default_rng(seed).uniform(0.05, 0.15, (len(names), len(all_names)))
     table = PerformanceTable(V, tuple(names), all_names, metric="rmse_ape", seeds=(seed,),
                              command="untrained_bank", notes="untrained: numbers mean nothing")
-    write_manifest(root, names, table=table, selection={"gp": {"names": names}},
-                   budget=len(names), notes={"untrained": True})
+    manifest = BankManifest(source="sim", models=tuple(names), space_contexts=all_names,
+                            budget=len(names), full=False, recognizer=None,
+                            selection={"gp": {"names": names}}, notes={"untrained": True})
+    write_manifest(root, manifest, table=table)
     return root

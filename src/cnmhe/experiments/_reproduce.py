@@ -24,10 +24,21 @@ import jax
 import numpy as np
 
 import cnmhe
-from cnmhe.experiments._bankbuild import build_bank
+from cnmhe.contextual import (
+    ContextSpace,
+    SelectionConfig,
+    build_bank,
+    load_bank,
+    select_contexts,
+    selection_study,
+)
 from cnmhe.experiments._grid import evaluate, grid_flights
 from cnmhe.experiments._resolve import resolve_method
-from cnmhe.io._atomic import atomic_write_text
+from cnmhe.experiments._simsource import SimSource
+from cnmhe.io import atomic_write_text, write_record
+from cnmhe.learning import LossConfig, TrainConfig, read_meta
+from cnmhe.report import EvalResults, FlightRow, load_records, write_report
+from cnmhe.world import CONTEXT_NAMES, context_by_name
 
 METHODS = ("base", "one", "k", "full", "random-k", "kmedian-k")
 LABELS = {"base": "Base Controller", "one": "OneContext-NeuroMHE",
@@ -39,10 +50,6 @@ LABELS = {"base": "Base Controller", "one": "OneContext-NeuroMHE",
 def plan(quick: bool, seeds: int | None, **overrides) -> dict:
     """The run's configuration; `overrides` (tests, tiny runs) may set contexts, envs,
     trajectories, episodes, samples, budget, v_seeds, methods."""
-    from cnmhe.learning._losses import LossConfig
-    from cnmhe.learning._train import TrainConfig
-    from cnmhe.world import CONTEXT_NAMES
-
     o = dict(overrides)
     train = TrainConfig(max_episodes=o.pop("episodes", 3 if quick else 20),
                         min_episodes=1 if quick else 2,
@@ -70,10 +77,6 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
               say: Callable[[str], None] = print,
               bar: Callable[[str, int, int], None] | None = None, **overrides) -> dict:
     """Run the whole evaluation into `out`; returns the manifest."""
-    from cnmhe.contextual import ContextSpace, selection_study
-    from cnmhe.contextual._bank import load_bank
-    from cnmhe.report import EvalResults, FlightRow, write_report
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     p = plan(quick, seeds, **overrides)
@@ -91,9 +94,9 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
             fresh = True
     if fresh:
         say("phase 1/3: training 13 contexts, evaluating V, selecting K = 3")
-        build_bank(bank_dir, p["budget"], p["train"], full=True, seeds=p["v_seeds"],
-                   executor=executor, workers=workers, command="cnmhe reproduce",
-                   progress=say, contexts=p["contexts"])
+        source = SimSource(p["contexts"], train=TrainConfig.from_dict(p["train"]),
+                           seeds=p["v_seeds"], executor=executor, workers=workers)
+        build_bank(source, bank_dir, p["budget"], full=True, command="cnmhe reproduce", say=say)
     else:
         say("phase 1/3: reusing the bank in " + str(bank_dir))
     bank = load_bank(bank_dir)
@@ -104,8 +107,6 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     rows = []
     fdir = out / "flights"
     fdir.mkdir(exist_ok=True)
-    from cnmhe.learning._artifact import read_meta
-
     # Flights depend on the plan and on the models' weights (not on when they were written).
     weights = [read_meta(f)[0]["weights_sha256"] for f in bank.files]
     key = _hash({"plan": p, "weights": weights})
@@ -127,8 +128,6 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
         for row, rec, f in zip(r, recs, flights, strict=True):
             if f.seed == 0 and f.corner == 0 and f.trajectory in ("square", "figure8"):
                 path = fdir / f"{name}_env{f.env}_{f.trajectory}.parquet"
-                from cnmhe.io._records import write_record
-
                 write_record(rec, path)
                 row["record"] = str(path.relative_to(out))
         rows += r
@@ -143,23 +142,19 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
         notes=("Simulation, not the paper's hardware. Seeds: training 0-1299, V 5000-6299, "
                "test flights 0..N-1 of the evaluation grid (other scenarios than training)."),
         labels=LABELS)
-    from cnmhe.report import load_records
-
     recs = load_records(results, out, seed=0)
-    from cnmhe.world import context_by_name
-
     space = ContextSpace.paper(contexts=[context_by_name(c) for c in p["contexts"]])
     V = bank.table
     study = selection_study(np.asarray(V.values), space, ks=range(1, space.n + 1),
                             n_random=200, seed=0)
-    trace = _trace_from_manifest(bank.manifest, space, V, p["budget"])
+    trace = _trace_from_manifest(bank.manifest.selector, space, V, p["budget"])
     manifest = {
         "cnmhe": cnmhe.__version__, "jax": jax.__version__, "python": platform.python_version(),
         "machine": platform.machine(), "plan": p,
         "input_hash": _hash({"plan": p, "cnmhe": cnmhe.__version__, "jax": jax.__version__}),
         "weights_hash": key,
         "bank": {"models": bank.contexts,
-                 "selection": {k: v.get("names") for k, v in bank.manifest["selection"].items()}},
+                 "selection": {k: v.get("names") for k, v in bank.manifest.selection.items()}},
         "timings": {**timings, "report": time.perf_counter() - t2}}
     write_report(out, results, selection=trace, table=V, study=study, records=recs,
                  manifest=manifest)
@@ -168,14 +163,12 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     return manifest
 
 
-def _trace_from_manifest(manifest: dict, space, V, budget: int):
+def _trace_from_manifest(selector: dict | None, space, V, budget: int):
     """Re-run the selection on V's rows (deterministic) to get the full trace object, by the
-    selector the manifest records (the paper's rule for a manifest that records none)."""
-    from cnmhe.contextual import SelectionConfig, select_contexts
-
+    selector a bank's manifest records (the paper's rule for a manifest that records none)."""
     full = np.asarray(V.values)
     rows = {n: full[i] for i, n in enumerate(V.model_names)}
-    config = SelectionConfig.from_manifest(manifest.get("selector"))
+    config = SelectionConfig.from_manifest(selector)
     return select_contexts(space, budget, lambda i: rows[space.names[i]], config)
 
 

@@ -7,7 +7,13 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from cnmhe.contextual import RecognizerConfig, load_bank
+from cnmhe.dynamics import crazyflie21
+from cnmhe.estimation import WeightMap
+from cnmhe.experiments._contextual import bank_method, single_estimator
 from cnmhe.experiments._methods import Method, base_method, check_method
+from cnmhe.learning import build_net, load_net
+from cnmhe.world import CONTEXTS
 
 BANK_METHODS = {"one": None, "k": "gp", "full": None, "random-k": "random",
                 "kmedian-k": "kmedian"}
@@ -25,9 +31,6 @@ def resolve_method(name: str, model=None, bank=None, env=None) -> Method:
         if model is not None or bank is not None:
             raise ValueError("--method base uses no model; drop --model/--bank")
         return base_method()
-    from cnmhe.experiments._contextual import single_estimator
-    from cnmhe.learning import load_net
-
     if name in ("mhe", "neuromhe"):
         if bank is not None:
             raise ValueError(f"--method {name} takes --model FILE, not --bank")
@@ -35,9 +38,6 @@ def resolve_method(name: str, model=None, bank=None, env=None) -> Method:
             if name == "neuromhe":
                 raise ValueError("--method neuromhe needs --model FILE (train one with "
                                  "`cnmhe train --context NAME`)")
-            from cnmhe.estimation._weights import WeightMap
-            from cnmhe.learning._nets import build_net
-
             net = build_net("fixed", jax.random.key(0), WeightMap())
         else:
             net, meta = load_net(Path(model))
@@ -53,21 +53,18 @@ def resolve_method(name: str, model=None, bank=None, env=None) -> Method:
 
 
 def bank_method_from_folder(name: str, root: Path, env=None) -> Method:
-    from cnmhe.contextual._bank import load_bank
-    from cnmhe.contextual._recognizer import RecognizerConfig
-    from cnmhe.dynamics import crazyflie21
-    from cnmhe.experiments._contextual import bank_method
-    from cnmhe.learning import load_net
-    from cnmhe.world import CONTEXTS
-
     b = load_bank(root)
     if b.table is None:
         raise ValueError(f"bank {root} has no performance table V; rebuild it with `cnmhe select`")
     nets = {c: load_net(f)[0] for c, f in zip(b.contexts, b.files, strict=True)}
     rec = RecognizerConfig.nominal(CONTEXTS, crazyflie21())
-    protos = b.manifest.get("recognizer", {}).get("prototypes")
-    if protos is not None:
-        rec = type(rec)(jnp.asarray(protos), rec.drag)
+    if b.manifest.recognizer is not None:
+        if list(b.manifest.recognizer.contexts) != [c.name for c in CONTEXTS]:
+            raise ValueError(f"bank {root} was built from {b.manifest.source} over the contexts "
+                             f"{list(b.manifest.recognizer.contexts)}; a simulated flight "
+                             "recognises the 13 simulator contexts (replay it on logs with "
+                             "`cnmhe replay --bank`)")
+        rec = RecognizerConfig(jnp.asarray(b.manifest.recognizer.array), rec.drag)
     if name == "one":
         return bank_method("one", nets, b.table, [b.table.best_on_average()], mode="single",
                            rec=rec, env=env)
@@ -79,11 +76,10 @@ def bank_method_from_folder(name: str, root: Path, env=None) -> Method:
         return bank_method("full", nets, b.table, list(b.table.context_names), mode="oracle",
                            rec=rec, env=env)
     how = BANK_METHODS[name]
-    sel = b.manifest.get("selection", {}).get(how)
-    if not sel:
+    if how not in b.manifest.selection:
         raise ValueError(f"bank {root} has no {how!r} selection for --method {name}; it has "
-                         f"{sorted(b.manifest.get('selection', {}))}")
-    picks = list(sel["names"][: int(b.manifest.get("budget", len(sel['names'])))])
+                         f"{sorted(b.manifest.selection)}")
+    picks = b.manifest.picks(how)
     return bank_method(name, nets, b.table, picks, mode="recognise", rec=rec, env=env)
 
 

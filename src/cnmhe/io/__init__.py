@@ -27,6 +27,7 @@ from cnmhe.io._frames import (
 )
 from cnmhe.io._logfile import read_log, sidecar_path, write_log
 from cnmhe.io._meta import FRAMES, SCHEMA_VERSION, LogMeta, ThrustMap
+from cnmhe.io._records import write_record
 from cnmhe.io._resample import ResampleReport, resample_log
 from cnmhe.io._schema import FlightLog
 from cnmhe.io._ulog import import_ulog
@@ -48,4 +49,5 @@ __all__ = [
     "euler_zyx_to_quat", "frd_to_flu", "import_crazyflie", "import_csv", "import_ulog",
     "ned_to_enu", "quat_ned_frd_to_enu_flu", "quat_to_euler_zyx", "read_log", "resample_log",
     "rot_ned_frd_to_enu_flu", "sidecar_path", "validate_columns", "validate_log", "write_log",
+    "write_record",
 ]

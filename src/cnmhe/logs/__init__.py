@@ -2,13 +2,20 @@
 and their splits, training a context's model from logs, and a model bank built from logs
 (Algorithm 1 with logs as the source). Simulated flights become logs through `_recorder.py`."""
 
-from cnmhe.logs._bank import bank_estimator_from_folder, select_from_logs, train_on_logs
+from cnmhe.logs._bank import (
+    LogBankResult,
+    LogSource,
+    bank_estimator_from_folder,
+    select_from_logs,
+    train_on_logs,
+)
 from cnmhe.logs._estimators import (
     baseline_estimators,
     common_vehicle,
     example_log_paths,
     model_estimator,
     replay_config,
+    training_digests,
 )
 from cnmhe.logs._logset import LogSet, load_log_set, log_context_space, rmse_by_context
 from cnmhe.logs._recorder import PacketRecorder, record_to_log, recorded_packets
@@ -33,12 +40,13 @@ from cnmhe.logs._train import (
 )
 
 __all__ = [
-    "ESTIMATOR_RATE_HZ", "LogSet", "PacketRecorder", "PreparedLog", "ReplayWarning",
+    "ESTIMATOR_RATE_HZ", "LogBankResult", "LogSet", "LogSource", "PacketRecorder", "PreparedLog",
+    "ReplayWarning",
     "bank_estimator_from_folder", "baseline_estimators", "check_log_folder", "common_vehicle",
     "default_log_config", "example_log_paths", "force_rmse", "load_log_set", "log_context_space",
     "log_digest", "log_to_packets", "log_train_config", "model_estimator", "prepare_log",
     "read_logs",
     "record_to_log", "recorded_packets", "replay", "replay_batch", "replay_config",
     "replay_logs", "rmse_by_context", "select_from_logs", "train_from_logs", "train_on_logs",
-    "training_flights", "vehicle_for_log",
+    "training_digests", "training_flights", "vehicle_for_log",
 ]

@@ -15,18 +15,32 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.contextual import PerformanceTable, SelectionConfig, plot_table, select_contexts
-from cnmhe.contextual._bank import write_manifest
-from cnmhe.contextual._recognizer import drag_coefficient, fit_prototypes
+from cnmhe.contextual import (
+    BankEstimator,
+    BankResult,
+    ContextSpace,
+    PerformanceTable,
+    RecognizerConfig,
+    RecognizerRecord,
+    SelectionConfig,
+    SelectionTrace,
+    build_bank,
+    drag_coefficient,
+    fit_prototypes,
+    load_bank,
+)
 from cnmhe.io import atomic_write_text
-from cnmhe.learning._train import TrainConfig, TrainResult, save_trained
+from cnmhe.learning import TrainConfig, TrainResult, load_net, save_trained
 from cnmhe.logs._estimators import baseline_estimators, model_estimator, replay_config
 from cnmhe.logs._logset import LogSet, log_context_space, rmse_by_context
 from cnmhe.logs._train import log_train_config, train_from_logs, training_flights
+from cnmhe.report import plot_training_curve
 
 Progress = Callable[[str, int, int], None]
 
@@ -39,8 +53,6 @@ def _train(ls: LogSet, context: str, cfg: TrainConfig, progress: Progress | None
 
 
 def _save(root: Path, context: str, result: TrainResult, ls: LogSet) -> Path:
-    from cnmhe.report._training import plot_training_curve
-
     result.meta["training"]["split"] = ls.split_dict()[context]
     path = save_trained(root / "models" / f"{context}.cnmhe", result)
     plot_training_curve(result.curve, root / "models" / f"{context}.curve.png", title=context)
@@ -94,51 +106,94 @@ def log_prototypes(ls: LogSet) -> np.ndarray:
     return fit_prototypes(winds, labels, len(ls.contexts), true_wind=proxy)
 
 
+class LogSource:
+    """A folder of flight logs as a source of Algorithm 1 (`cnmhe.contextual.BankSource`).
+
+    Training a context fits its model on that context's training logs (the force loss against
+    the logs' reference force); evaluating a model replays it on every context's validation logs,
+    and V's cell is the mean force RMSE (N). The recogniser's prototypes come from the training
+    logs (`log_prototypes`), with the vehicle's drag coefficient.
+    """
+
+    kind = "logs"
+    metric = "force_rmse_n"
+    seeds = ()
+    notes = "force RMSE on the validation logs (replay)"
+
+    def __init__(self, ls: LogSet, cfg: TrainConfig, *, progress: Progress | None = None,
+                 say: Callable[[str], None] | None = None):
+        self.logset = ls
+        self.cfg = log_train_config(cfg)
+        self.space = log_context_space(ls)
+        self.progress = progress
+        self.say = say or (lambda m: None)
+        self.baselines = {n: rmse_by_context(ls, e)[0]
+                          for n, e in baseline_estimators(ls.vehicle).items()}
+        blind = [c for c, v in zip(self.space.names, self.baselines["mhe"], strict=True)
+                 if not np.isfinite(v)]
+        if blind:
+            raise ValueError(f"contexts {blind}: no validation log has a reference force, so V "
+                             "cannot be evaluated there. Fix: add F_res_x..F_res_z or "
+                             "acc_x..acc_z to their logs, or leave them out with --contexts")
+
+    @property
+    def training(self) -> dict:
+        return self.cfg.as_dict()
+
+    def train(self, root: Path, contexts) -> None:
+        for ctx in contexts:
+            self.say(f"training {ctx} from {len(self.logset.train[ctx])} log(s)")
+            _save(root, ctx, _train(self.logset, ctx, self.cfg, self.progress), self.logset)
+
+    def evaluate(self, root: Path, contexts) -> np.ndarray:
+        return np.stack([rmse_by_context(self.logset, model_estimator(
+            root / "models" / f"{c}.cnmhe", self.logset.vehicle)[1])[0] for c in contexts])
+
+    def recognizer(self) -> RecognizerRecord:
+        return RecognizerRecord.of(log_prototypes(self.logset), self.space.names,
+                                   drag_coefficient(self.logset.vehicle))
+
+    def extras(self) -> dict:
+        return {"baselines": {n: _listed(r) for n, r in self.baselines.items()},
+                "split": self.logset.split_dict()}
+
+
+@dataclass(frozen=True)
+class LogBankResult:
+    """`select_from_logs`'s result: the bank, and the baselines' rows of V beside it."""
+
+    bank: BankResult
+    baselines: dict[str, np.ndarray]
+    space: ContextSpace
+    split: dict
+
+    @property
+    def picks(self) -> list[str]:
+        return list(self.bank.models)
+
+    @property
+    def table(self) -> PerformanceTable:
+        return self.bank.table
+
+    @property
+    def trace(self) -> SelectionTrace:
+        assert self.bank.trace is not None  # a sequential bank always has one
+        return self.bank.trace
+
+
 def select_from_logs(ls: LogSet, budget: int, out: str | Path, cfg: TrainConfig, *,
                      selection: SelectionConfig | None = None, command: str = "",
                      progress: Progress | None = None,
-                     say: Callable[[str], None] | None = None) -> dict:
-    """Algorithm 1 on logs: pick `budget` contexts by the GP acquisition, train each from its
-    logs, fill its row of V by replay; write the bank into `out`. Returns a summary dict
-    (picks, V, the hand-tuned MHE's row, the split)."""
-    cfg = log_train_config(cfg)
-    space = log_context_space(ls)
-    if not 1 <= budget <= space.n:
-        raise ValueError(f"--budget {budget} must lie in 1..{space.n} (the contexts in the logs: "
-                         f"{ls.contexts})")
-    out = Path(out)
-    say = say or (lambda m: None)
-    baseline = {n: rmse_by_context(ls, e)[0] for n, e in baseline_estimators(ls.vehicle).items()}
-    blind = [c for c, v in zip(space.names, baseline["mhe"], strict=True) if not np.isfinite(v)]
-    if blind:
-        raise ValueError(f"contexts {blind}: no validation log has a reference force, so V "
-                         "cannot be evaluated there. Fix: add F_res_x..F_res_z or acc_x..acc_z "
-                         "to their logs, or leave them out with --contexts")
-
-    def train_and_evaluate(i: int) -> np.ndarray:
-        ctx = space.names[i]
-        say(f"training {ctx} from {len(ls.train[ctx])} log(s)")
-        path = _save(out, ctx, _train(ls, ctx, cfg, progress), ls)
-        return rmse_by_context(ls, model_estimator(path, ls.vehicle)[1])[0]
-
-    selection = selection or SelectionConfig()  # the paper's rule unless `cnmhe select` says
-    trace = select_contexts(space, budget, train_and_evaluate, selection)
-    order = list(trace.names)
-    V = PerformanceTable(trace.rows, order, space.names, metric="force_rmse_n", seeds=(),
-                         command=command, notes="force RMSE on the validation logs (replay)")
-    protos = log_prototypes(ls)
-    sel = {"gp": {"order": [int(i) for i in trace.order], "names": order,
-                  "acquisition": np.nan_to_num(trace.acquisition, nan=-1.0).tolist()}}
-    write_manifest(out, order, table=V, selection=sel, selector=selection.as_dict(),
-                   budget=int(budget), full=False,
-                   source="logs", space_contexts=list(space.names),
-                   recognizer={"prototypes": protos.tolist(), "contexts": list(space.names),
-                               "drag": drag_coefficient(ls.vehicle).tolist()},
-                   baselines={n: _listed(r) for n, r in baseline.items()},
-                   split=ls.split_dict(), training=cfg.as_dict(), command=command)
-    plot_table(V, out / "V.png")
-    return {"root": str(out), "picks": order, "table": V, "baselines": baseline,
-            "space": space, "split": ls.split_dict(), "trace": trace}
+                     say: Callable[[str], None] | None = None) -> LogBankResult:
+    """Algorithm 1 on logs (`build_bank` with a `LogSource`): pick `budget` contexts by the
+    selector, train each from its logs, fill its row of V by replay; write the bank into `out`.
+    """
+    source = LogSource(ls, cfg, progress=progress, say=say)
+    if not 1 <= budget <= source.space.n:
+        raise ValueError(f"--budget {budget} must lie in 1..{source.space.n} (the contexts in the "
+                         f"logs: {ls.contexts})")
+    bank = build_bank(source, out, budget, selection=selection, command=command)
+    return LogBankResult(bank, source.baselines, source.space, ls.split_dict())
 
 
 def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None = None,
@@ -146,51 +201,37 @@ def bank_estimator_from_folder(root: str | Path, vehicle, *, budget: int | None 
     """(name, BankEstimator) of a bank folder for replay: the GP picks (the first `budget`, or
     the manifest's budget), each context's model = the pick with the lowest V on it, the context
     recognised online from the manifest's prototypes, reading `recognise_from`'s force (see
-    `cnmhe.contextual._recognizer`); the MHE in the setting of `replay_config(exact)`.
+    `cnmhe.contextual.RecognizerConfig`); the MHE in the setting of `replay_config(exact)`.
 
-    Works for banks built from logs (contexts = the logs' labels) and from the simulator
-    (contexts = the 13 training contexts; prototypes indexed by them).
+    One rule for banks of every source: the recogniser knows the contexts its prototypes name
+    (a log bank: the logs' labels; a simulator bank: the 13 training contexts); a context that V
+    has no column for is served by the pick best on average. The recogniser starts in the
+    calmest context, the likeliest at take-off.
     """
-    import jax.numpy as jnp
-
-    from cnmhe.contextual._bank import load_bank
-    from cnmhe.contextual._recognizer import RecognizerConfig
-    from cnmhe.contextual._switching import BankEstimator
-    from cnmhe.learning import load_net
-
     root = Path(root)
     b = load_bank(root)
     if b.table is None:
         raise ValueError(f"bank {root} has no performance table V; rebuild it with `cnmhe select`")
-    sel = b.manifest.get("selection", {}).get("gp", {}).get("names") or list(b.table.model_names)
-    k = int(budget or b.manifest.get("budget") or len(sel))
-    picks = [p for p in sel[:k] if p in b.contexts]
+    m = b.manifest
+    sel = m.picks("gp", budget) if "gp" in m.selection else list(b.table.model_names)
+    picks = [p for p in sel if p in b.contexts]
     if not picks:
-        raise ValueError(f"bank {root}: none of the selected contexts {sel[:k]} has a model file")
+        raise ValueError(f"bank {root}: none of the selected contexts {sel} has a model file")
     V = np.asarray(b.table.values)
     rows = [list(b.table.model_names).index(p) for p in picks]
     best_in_v = np.argmin(np.where(np.isfinite(V[rows]), V[rows], np.inf), axis=0)
-    rec_m = b.manifest.get("recognizer", {})
-    if b.manifest.get("source") == "logs":
-        contexts = list(rec_m.get("contexts", b.table.context_names))
-        names = contexts
-        best = np.array([best_in_v[list(b.table.context_names).index(c)] for c in contexts])
-        drag = jnp.asarray(rec_m.get("drag", drag_coefficient(vehicle)))
-        protos = np.asarray(rec_m["prototypes"], float)
-        # At take-off the calmest context is the likeliest: start the recogniser there.
-        calm = int(np.argmin(np.linalg.norm(protos, axis=1)))
-        rec = RecognizerConfig(jnp.asarray(protos), drag, initial=calm)
-    else:
-        from cnmhe.world import CONTEXTS, context_by_name
-
-        names = [c.name for c in CONTEXTS]
-        rec = RecognizerConfig.nominal(CONTEXTS, vehicle)
-        if rec_m.get("prototypes") is not None:
-            rec = RecognizerConfig(jnp.asarray(rec_m["prototypes"]), rec.drag)
-        fallback = int(np.argmin(np.nanmean(V[rows], axis=1)))
-        best = np.full(len(CONTEXTS), fallback)
-        for j, c in enumerate(b.table.context_names):
-            best[context_by_name(c).index] = best_in_v[j]
+    fallback = int(np.argmin(np.nanmean(V[rows], axis=1)))
+    if m.recognizer is None:
+        raise ValueError(f"bank {root}: the manifest has no recogniser prototypes; rebuild it "
+                         "with `cnmhe select`")
+    names = list(m.recognizer.contexts)
+    columns = list(b.table.context_names)
+    best = np.array([best_in_v[columns.index(c)] if c in columns else fallback for c in names])
+    drag = (drag_coefficient(vehicle) if m.recognizer.drag is None
+            else np.asarray(m.recognizer.drag))
+    protos = m.recognizer.array
+    calm = int(np.argmin(np.linalg.norm(protos, axis=1)))
+    rec = RecognizerConfig(jnp.asarray(protos), jnp.asarray(drag), initial=calm)
     nets = [load_net(b.model_file(p))[0] for p in picks]
     est = BankEstimator.from_nets(nets, best, rec, mode="recognise",
                                   cfg=replay_config(exact, vehicle=vehicle),

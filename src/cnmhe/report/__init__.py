@@ -38,6 +38,7 @@ from cnmhe.report._results import (
     FlightRow,
 )
 from cnmhe.report._table1 import best_marks, table1
+from cnmhe.report._training import plot_training_curve
 
 __all__ = [
     "DEFAULT_LABELS", "ENVS", "EVAL_TRAJECTORIES", "FULL_TOLERANCE_PCT", "MAX_APE_CASES",
@@ -47,5 +48,5 @@ __all__ = [
     "headline", "load_records", "mean_interval", "mean_over_cells", "paper_headline",
     "plot_ape_over_time", "plot_budget", "plot_environments", "plot_flight_figures",
     "plot_max_ape", "plot_path_3d", "plot_selection", "read_record", "reduction",
-    "shade_contexts", "short_name", "table1", "write_report",
+    "plot_training_curve", "shade_contexts", "short_name", "table1", "write_report",
 ]

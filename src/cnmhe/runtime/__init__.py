@@ -8,11 +8,18 @@ from cnmhe.runtime._devices import (
     requested_cpu_devices,
     shard_batch,
 )
-from cnmhe.runtime._executor import EXECUTORS, JobDone, JobError, JobFailure, run_jobs
+from cnmhe.runtime._executor import (
+    EXECUTORS,
+    ExecutorName,
+    JobDone,
+    JobError,
+    JobFailure,
+    run_jobs,
+)
 from cnmhe.runtime._setup import Runtime, cache_dir, configure
 
 __all__ = [
-    "EXECUTORS", "MAX_CPU_DEVICES", "JobDone", "JobError", "JobFailure", "Runtime",
+    "EXECUTORS", "MAX_CPU_DEVICES", "ExecutorName", "JobDone", "JobError", "JobFailure", "Runtime",
     "batch_devices", "cache_dir", "configure", "configure_cpu_devices", "requested_cpu_devices",
     "run_jobs", "shard_batch",
 ]

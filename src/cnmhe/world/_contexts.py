@@ -45,10 +45,26 @@ TRAINING_LINE_MIDDLE: tuple[float, float, float] = (0.75, 0.75, 0.5)  # m, where
 TRAINING_BOUNDS: tuple[tuple[float, float, float], tuple[float, float, float]] = (
     (-0.5, -0.5, 0.0), (2.0, 2.0, 1.5))
 
-WEAK_FAN = Fan(position_w=(0.0, 0.0, 0.0), direction_w=(1.0, 0.0, 0.0), diameter=0.20,
-               outlet_speed=2.0, turbulence_intensity=0.10)
-STRONG_FAN = Fan(position_w=(0.0, 0.0, 0.0), direction_w=(1.0, 0.0, 0.0), diameter=0.30,
-                 outlet_speed=4.0, turbulence_intensity=0.15)
+@dataclass(frozen=True)
+class FanModel:
+    """A fan model without a place: its outlet and jet (SI units, as `Fan`'s arguments).
+
+    Plain floats, so that importing cnmhe creates no JAX array (the precision is chosen by
+    `cnmhe.configure()`, after import); `placed` builds the `Fan`.
+    """
+
+    diameter: float
+    outlet_speed: float
+    turbulence_intensity: float
+
+    def placed(self, position_w, direction_w) -> Fan:
+        """This fan with its outlet centre at `position_w`, blowing along `direction_w`."""
+        return Fan(position_w, direction_w, self.diameter, self.outlet_speed,
+                   self.turbulence_intensity)
+
+
+WEAK_FAN = FanModel(diameter=0.20, outlet_speed=2.0, turbulence_intensity=0.10)
+STRONG_FAN = FanModel(diameter=0.30, outlet_speed=4.0, turbulence_intensity=0.15)
 
 WIND_DIRECTIONS: tuple[str, ...] = (
     "left_crosswind", "right_crosswind", "headwind", "tailwind", "updraft", "downdraft")

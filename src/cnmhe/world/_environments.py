@@ -31,6 +31,7 @@ three and on the training line. "low"/"high" therefore name the fan, as in the p
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax.numpy as jnp
@@ -57,7 +58,8 @@ class Environment:
         index: 1, 2 or 3.
         name: "env1", "env2", "env3".
         bounds_lo, bounds_hi: (3,) corners of the flight space, m (tuples; np.asarray them).
-        field: its WindField (strong fan first, then weak fan).
+        field: its WindField (strong fan first, then weak fan), built on first use, so that
+            importing cnmhe creates no JAX array (`cnmhe.configure()` picks the precision).
         quadrant_contexts: four CONTEXTS indices in quadrant order (x<mid,y<mid),
             (x>=mid,y<mid), (x>=mid,y>=mid), (x<mid,y>=mid).
         fans_description: where the fans stand, in words.
@@ -67,38 +69,35 @@ class Environment:
     name: str
     bounds_lo: tuple[float, float, float]
     bounds_hi: tuple[float, float, float]
-    field: WindField
     quadrant_contexts: tuple[int, int, int, int]
     fans_description: str
+
+    @property
+    def field(self) -> WindField:
+        return _field(self.index)
 
 
 def _box_z(fan) -> float:
     return _BOX + 0.5 * float(fan.diameter)
 
 
-def _env1() -> tuple[WindField, str]:
+def _env1() -> WindField:
     strong = STRONG_FAN.placed((-_OUTSIDE, 0.375, _box_z(STRONG_FAN)), (1.0, 0.0, 0.0))
     weak = WEAK_FAN.placed((0.375, 1.5 + _OUTSIDE, _box_z(WEAK_FAN)), (0.0, -1.0, 0.0))
-    return WindField.from_fans([strong, weak]), (
-        "strong fan on a 0.5 m box outside the x=0 side at y=0.375 m blowing +x; weak fan on a "
-        "0.5 m box outside the y=1.5 side at x=0.375 m blowing -y")
+    return WindField.from_fans([strong, weak])
 
 
-def _env2() -> tuple[WindField, str]:
+def _env2() -> WindField:
     strong = STRONG_FAN.placed((1.125, -_OUTSIDE, _box_z(STRONG_FAN)), (0.0, 1.0, 0.0))
     weak = WEAK_FAN.placed((1.5 + _OUTSIDE, 1.125, _box_z(WEAK_FAN)), (-1.0, 0.0, 0.0))
-    return WindField.from_fans([strong, weak]), (
-        "strong fan on a 0.5 m box outside the y=0 side at x=1.125 m blowing +y; weak fan on a "
-        "0.5 m box outside the x=1.5 side at y=1.125 m blowing -x")
+    return WindField.from_fans([strong, weak])
 
 
-def _env3() -> tuple[WindField, str]:
+def _env3() -> WindField:
     strong = STRONG_FAN.placed((0.0, 1.5, _TALL_BOX + 0.5 * float(STRONG_FAN.diameter)),
                                (0.5, -0.5, -_S45))
     weak = WEAK_FAN.placed((1.5, 0.0, _GROUND_OUTLET_Z), (-0.5, 0.5, _S45))
-    return WindField.from_fans([strong, weak]), (
-        "strong fan on a 0.8 m box at the (0, 1.5) corner aimed along the diagonal, 45 deg "
-        "down; weak fan on the ground at the (1.5, 0) corner aimed along the diagonal, 45 deg up")
+    return WindField.from_fans([strong, weak])
 
 
 # Frozen from derive_quadrant_contexts (see the module docstring; tests re-derive them).
@@ -108,11 +107,24 @@ QUADRANT_CONTEXTS: dict[int, tuple[int, int, int, int]] = {
     3: (0, 9, 0, 12),  # no_wind, updraft_low, no_wind, downdraft_high
 }
 _LAYOUTS = {1: _env1, 2: _env2, 3: _env3}
+_DESCRIPTIONS = {
+    1: "strong fan on a 0.5 m box outside the x=0 side at y=0.375 m blowing +x; weak fan on a "
+       "0.5 m box outside the y=1.5 side at x=0.375 m blowing -y",
+    2: "strong fan on a 0.5 m box outside the y=0 side at x=1.125 m blowing +y; weak fan on a "
+       "0.5 m box outside the x=1.5 side at y=1.125 m blowing -x",
+    3: "strong fan on a 0.8 m box at the (0, 1.5) corner aimed along the diagonal, 45 deg "
+       "down; weak fan on the ground at the (1.5, 0) corner aimed along the diagonal, 45 deg up",
+}
+
+
+@functools.cache
+def _field(n: int) -> WindField:
+    return _LAYOUTS[n]()
 
 
 def _build(n: int) -> Environment:
-    field, text = _LAYOUTS[n]()
-    return Environment(n, f"env{n}", BOUNDS_LO, BOUNDS_HI, field, QUADRANT_CONTEXTS[n], text)
+    return Environment(n, f"env{n}", BOUNDS_LO, BOUNDS_HI, QUADRANT_CONTEXTS[n],
+                       _DESCRIPTIONS[n])
 
 
 ENVIRONMENTS: tuple[Environment, ...] = tuple(_build(n) for n in sorted(_LAYOUTS))

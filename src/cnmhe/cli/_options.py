@@ -1,0 +1,99 @@
+"""The command line's choices as Enums (Typer shows and checks them), each built from the
+library's own tuple of allowed values, so that the two cannot drift apart (a test compares
+them), and the defaults shared by the CLI and the configurations they fill."""
+
+from __future__ import annotations
+
+from enum import Enum, StrEnum
+
+
+class Loss(StrEnum):
+    """Training loss (`cnmhe.learning.LOSS_KINDS`)."""
+
+    paper = "paper"
+    blend = "blend"
+    supervised = "supervised"
+    force = "force"
+
+
+class Net(StrEnum):
+    """Weight network: NeuroMHE's WeightNet, or one state-independent theta."""
+
+    weightnet = "weightnet"
+    fixed = "fixed"
+
+
+class Executor(StrEnum):
+    """Where independent jobs run (`cnmhe.runtime.EXECUTORS`)."""
+
+    serial = "serial"
+    local = "local"
+    ray = "ray"
+
+
+class Selector(StrEnum):
+    """Algorithm 1's selector (`cnmhe.contextual.SELECTORS`)."""
+
+    paper = "paper"
+    fitted = "fitted"
+    transfer = "transfer"
+
+
+class AlphaMode(StrEnum):
+    """The older spelling of --selector paper|fitted (`cnmhe.contextual.ALPHA_MODES`)."""
+
+    paper = "paper"
+    fitted = "fitted"
+
+
+class Trajectory(StrEnum):
+    """Reference paths (`cnmhe.trajectories.TRAJECTORIES`)."""
+
+    hover = "hover"
+    square = "square"
+    figure8 = "figure8"
+    line = "line"
+
+
+class Method(StrEnum):
+    """Flight methods (`cnmhe.experiments.METHODS`)."""
+
+    base = "base"
+    mhe = "mhe"
+    neuromhe = "neuromhe"
+    one = "one"
+    k = "k"
+    full = "full"
+    random_k = "random-k"
+    kmedian_k = "kmedian-k"
+
+
+class Layout(StrEnum):
+    """Rotor layout (`cnmhe.dynamics.LAYOUTS`)."""
+
+    x = "x"
+    plus = "plus"
+
+
+class Vehicle(StrEnum):
+    """Vehicle parameter sets (`cnmhe.dynamics.VEHICLES`)."""
+
+    crazyflie21 = "crazyflie21"
+    crazyflie21_rotorpy = "crazyflie21_rotorpy"
+
+
+class RecogniseFrom(StrEnum):
+    """The force the bank's recogniser reads in a replay (`BankEstimator.recognise_from`)."""
+
+    window = "window"
+    estimate = "estimate"
+
+
+# Each Enum and the library tuple it mirrors (tests/test_cli_options.py checks them).
+MIRRORS: dict[type[Enum], str] = {
+    Loss: "cnmhe.learning:LOSS_KINDS", Executor: "cnmhe.runtime:EXECUTORS",
+    Selector: "cnmhe.contextual:SELECTORS", AlphaMode: "cnmhe.contextual:ALPHA_MODES",
+    Trajectory: "cnmhe.trajectories:TRAJECTORIES", Method: "cnmhe.experiments:METHODS",
+    Layout: "cnmhe.dynamics:LAYOUTS", Vehicle: "cnmhe.dynamics:VEHICLES",
+    RecogniseFrom: "cnmhe.contextual._switching:SOURCES",
+}
