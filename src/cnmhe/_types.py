@@ -1,5 +1,6 @@
 """Shared array aliases (jaxtyping) so signatures can name their axes once."""
 
+from jax.typing import ArrayLike
 from jaxtyping import Array, Bool, Float, Int
 
 Scalar = Float[Array, ""]
@@ -8,4 +9,4 @@ Vec4 = Float[Array, "4"]
 Quat = Float[Array, "4"]  # (w, x, y, z), body to world
 Mat3 = Float[Array, "3 3"]
 
-__all__ = ["Array", "Bool", "Float", "Int", "Scalar", "Vec3", "Vec4", "Quat", "Mat3"]
+__all__ = ["Array", "ArrayLike", "Bool", "Float", "Int", "Scalar", "Vec3", "Vec4", "Quat", "Mat3"]

@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 
 from cnmhe._types import Array, Float

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -92,8 +92,13 @@ class CsvMapping(BaseModel):
                              f"r_00..r_22 in columns); got {given or 'none'}")
         return self
 
+    @property
+    def specs(self) -> dict[str, ColumnSpec]:
+        """`columns` with every entry a ColumnSpec (the validator has turned names into specs)."""
+        return cast(dict[str, ColumnSpec], self.columns)
+
     def spec(self, target: str) -> ColumnSpec | None:
-        return self.columns.get(target)
+        return self.specs.get(target)
 
 
 def import_csv(path: str | os.PathLike, mapping: CsvMapping | dict, meta: LogMeta,
@@ -106,11 +111,11 @@ def import_csv(path: str | os.PathLike, mapping: CsvMapping | dict, meta: LogMet
     path = Path(path)
     source = path.name
     frame = read_table(path, config)
-    needed = [s.column for s in m.columns.values()] + (m.quaternion or []) + (m.euler or [])
+    needed = [s.column for s in m.specs.values()] + (m.quaternion or []) + (m.euler or [])
     raise_for_issues(missing_issues(frame.columns, needed, source, "named in the mapping"))
 
     cols: dict[str, np.ndarray] = {}
-    for target, s in m.columns.items():
+    for target, s in m.specs.items():
         if target == S.CONTEXT:
             cols[target] = frame[s.column].astype(str).to_numpy(object)
         elif target == S.VALID:

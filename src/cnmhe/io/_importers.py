@@ -8,7 +8,7 @@ and builds the FlightLog. Conversions are explicit arguments of each importer, n
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,7 @@ def read_table(path: str | os.PathLike, config: ValidationConfig | None = None) 
     return frame
 
 
-def missing_issues(present: Sequence[str], needed: Sequence[str], source: str, why: str
+def missing_issues(present: Iterable[object], needed: Sequence[str], source: str, why: str
                    ) -> list[LogIssue]:
     """One error per needed source column absent from `present` (the columns there are)."""
     present = [str(c) for c in present]
@@ -44,7 +44,7 @@ def missing_issues(present: Sequence[str], needed: Sequence[str], source: str, w
 
 def numeric(frame: pd.DataFrame, name: str, scale: float = 1.0) -> np.ndarray:
     """A source column as float64 (text cells become NaN and fail validation), times scale."""
-    return pd.to_numeric(frame[name], errors="coerce").to_numpy(float) * scale
+    return np.asarray(pd.to_numeric(frame[name], errors="coerce"), dtype=float) * scale
 
 
 def align(base_t: np.ndarray, others: Sequence[tuple[np.ndarray, Mapping[str, np.ndarray]]]

@@ -18,10 +18,12 @@ import struct
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import cast
 
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+from pandas.io.parsers import TextFileReader
 
 from cnmhe.io._issues import LogIssue, LogValidationError, ValidationConfig
 
@@ -42,11 +44,22 @@ def _reason(exc: BaseException) -> str:
     return text if len(text) <= 160 else text[:157] + "..."
 
 
-def read_csv_exact(path: str | os.PathLike, **kw) -> pd.DataFrame:
-    """pd.read_csv that parses every float exactly (pandas < 3 needs float_precision for it)."""
+def _exact(kw: dict) -> dict:
+    """read_csv options that parse every float exactly (pandas < 3 needs float_precision)."""
     if int(pd.__version__.split(".")[0]) < 3:
         kw.setdefault("float_precision", "round_trip")
-    return pd.read_csv(path, **kw)
+    return kw
+
+
+def read_csv_exact(path: str | os.PathLike, **kw) -> pd.DataFrame:
+    """pd.read_csv that parses every float exactly."""
+    return pd.read_csv(path, **_exact(kw))
+
+
+def read_csv_chunks(path: str | os.PathLike, chunksize: int, **kw) -> TextFileReader:
+    """read_csv_exact in chunks of `chunksize` rows: a reader to iterate (and close)."""
+    # read_csv's overloads cannot see chunksize through **kw; with it, read_csv gives a reader.
+    return cast(TextFileReader, pd.read_csv(path, chunksize=chunksize, **_exact(kw)))
 
 
 def check_file_size(path: Path, config: ValidationConfig | None = None) -> int:
@@ -133,7 +146,7 @@ def read_csv_limited(path: Path, config: ValidationConfig | None = None,
         check_last_row(path, len(names), rows)
         _report(progress, path, 0, rows)
         chunks, done = [], 0
-        with read_csv_exact(path, chunksize=CHUNK_ROWS, **kw) as reader:
+        with read_csv_chunks(path, CHUNK_ROWS, **kw) as reader:
             for chunk in reader:
                 chunks.append(chunk)
                 done += len(chunk)

@@ -121,7 +121,7 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
         return values.astype(str).to_numpy(object)
     if name == S.VALID:
         mapped = values.map(lambda v: {"true": 1, "false": 0}.get(str(v).strip().lower(), v))
-        num = pd.to_numeric(mapped, errors="coerce").to_numpy(float)
+        num = np.asarray(pd.to_numeric(mapped, errors="coerce"), dtype=float)
         bad = ~np.isin(num, (0.0, 1.0))
     elif pd.api.types.is_bool_dtype(values):  # true/false is not a position, a time, ...
         num, bad = np.full(len(values), np.nan), values.notna().to_numpy(bool)
@@ -133,7 +133,7 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
         # A text cell becomes NaN under coercion; report it instead of silently dropping it.
         bad = np.isnan(num) & values.notna().to_numpy()
         if bad.any():
-            text = values[bad].astype(str).str.strip().str.lower()
+            text = values.loc[bad].astype(str).str.strip().str.lower()
             bad[bad] = ~text.isin(["nan", ""]).to_numpy()
     if bad.any():
         row = int(np.flatnonzero(bad)[0])
@@ -148,13 +148,14 @@ def _column(name: str, values: pd.Series, source: str, issues: list[LogIssue]) -
 
 def _columns(frame: pd.DataFrame, source: str, issues: list[LogIssue]) -> dict:
     cols = {}
-    for c in frame.columns:
+    for label, values in frame.items():  # unique names (checked when read), str in CSV and parquet
+        c = str(label)
         try:
-            cols[c] = (_column(c, frame[c], source, issues) if c in S.KNOWN
-                       else frame[c].to_numpy())
+            cols[c] = (_column(c, values, source, issues) if c in S.KNOWN
+                       else values.to_numpy())
         except (TypeError, ValueError) as exc:  # nested lists, mixed objects, ...
             issues.append(LogIssue("not_numeric", "error", f"{source}: column '{c}': "
-                                   f"{frame[c].dtype} values that are not numbers ({exc}). "
+                                   f"{values.dtype} values that are not numbers ({exc}). "
                                    "Fix: store plain numbers", c))
             cols[c] = np.full(len(frame), np.nan)
     return cols

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import DTypeLike
 
 from cnmhe.dynamics import GRAVITY
 from cnmhe.io._frames import quat_to_rot, rot_to_quat
@@ -46,7 +47,7 @@ _VECTORS = {"p_w": POSITION, "v_w": VELOCITY, "q_wb": QUATERNION, "omega_b": RAT
             "motors": MOTORS, "M_b": MOMENT, "F_res_w": RESIDUAL, "acc_b": ACCEL}
 
 
-def _array(name: str, x, shape: tuple[int, ...], dtype=float) -> np.ndarray:
+def _array(name: str, x, shape: tuple[int, ...], dtype: DTypeLike = float) -> np.ndarray:
     a = np.array(x, dtype=dtype)
     if a.shape != shape:
         raise ValueError(f"FlightLog.{name} must have shape {shape}, got {a.shape}")
@@ -139,10 +140,13 @@ class FlightLog:
         """(T,) collective thrust f, N: the thrust column, else the sum of the motor thrusts."""
         if self.thrust is not None:
             return self.thrust
-        return np.sum(self.motor_thrusts(), axis=-1)
+        per_motor = self.motor_thrusts()
+        if per_motor is None:  # unreachable: __post_init__ asks for thrust or a thrust_map
+            raise ValueError("FlightLog has neither a thrust column nor motors with a thrust_map")
+        return np.sum(per_motor, axis=-1)
 
     @property
-    def reference_force_source(self) -> str | None:
+    def reference_force_source(self) -> Literal["measured", "imu", "velocity"]:
         """What `reference_force("auto")` uses: "measured", "imu", "velocity" (always possible)."""
         if self.F_res_w is not None:
             return "measured"
@@ -210,14 +214,21 @@ class FlightLog:
             return np.stack([np.asarray(cols[c], float) for c in names], -1)
 
         q = group(QUATERNION)
-        if q is None and group(ROTATION) is not None:
-            q = rot_to_quat(group(ROTATION).reshape(-1, 3, 3))
+        R = group(ROTATION) if q is None else None
+        if R is not None:
+            q = rot_to_quat(R.reshape(-1, 3, 3))
         if q is None:
             raise ValueError("columns need q_w, q_x, q_y, q_z or r_00 .. r_22 for the attitude")
-        fields = {name: group(names) for name, names in _VECTORS.items() if name != "q_wb"}
+        p_w, v_w, omega_b = group(POSITION), group(VELOCITY), group(RATE)
+        if p_w is None or v_w is None or omega_b is None:
+            raise ValueError(f"columns need {list(REQUIRED)} (and an attitude and a thrust "
+                             f"group); got {sorted(cols)}")
+        optional = {name: group(names) for name, names in _VECTORS.items()
+                    if name not in ("p_w", "v_w", "q_wb", "omega_b")}
         for name in (THRUST, CONTEXT, CONTEXT_VALUE, VALID):
-            fields[name] = cols.get(name)
-        return cls(t=cols[TIME], q_wb=q, meta=meta, **fields)
+            optional[name] = cols.get(name)
+        return cls(t=cols[TIME], p_w=p_w, v_w=v_w, q_wb=q, omega_b=omega_b, meta=meta,
+                   **optional)
 
 
 def _smooth(x: np.ndarray, t: np.ndarray, window_s: float) -> np.ndarray:

@@ -23,9 +23,10 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
+from pyulog import ULog
 
 from cnmhe.dynamics import GRAVITY
 from cnmhe.io import _schema as S
@@ -88,8 +89,6 @@ def import_ulog(path: str | os.PathLike, meta: LogMeta, *, thrust: ThrustSource 
         accelerometer: import sensor_combined accelerations when present.
         config: validation thresholds.
     """
-    from pyulog import ULog  # imported here: only this importer needs it
-
     if thrust not in THRUST_SOURCES:
         raise ValueError(f"import_ulog: thrust = {thrust!r}; allowed: {THRUST_SOURCES}")
     if hover_thrust is not None and not 0 < hover_thrust <= 1:
@@ -154,6 +153,7 @@ def import_ulog(path: str | os.PathLike, meta: LogMeta, *, thrust: ThrustSource 
     if "sensor_combined" in needed:
         put(cols, S.ACCEL, frd_to_flu(vec("sensor_combined")))
     if thrust == "thrust_setpoint":
+        hover = cast(float, hover)  # None only with an error issue, raised above
         cols[S.THRUST] = meta.mass * GRAVITY * (-vec("vehicle_thrust_setpoint")[:, 0]) / hover
     else:
         put(cols, S.MOTORS, vec("actuator_motors"))

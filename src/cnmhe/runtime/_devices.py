@@ -99,6 +99,7 @@ def shard_batch(tree):
     leaves = jax.tree.leaves(tree)
     devices = tuple(batch_devices())
     sizes = {np.shape(a)[0] if np.ndim(a) else None for a in leaves}
-    if len(devices) < 2 or len(sizes) != 1 or None in sizes or sizes.pop() % len(devices):
+    size = sizes.pop() if len(sizes) == 1 else None  # None: no common leading axis
+    if len(devices) < 2 or size is None or size % len(devices):
         return jax.tree.map(jnp.asarray, tree)
     return jax.device_put(tree, _sharding(devices))

@@ -8,6 +8,8 @@ p, v, a and jerk are continuous everywhere. Corner order (as the world's quadran
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 
 from cnmhe.trajectories._profile import RampProfile
@@ -16,7 +18,7 @@ from cnmhe.trajectories._trajectory import TRAJECTORIES, Trajectory
 from cnmhe.trajectories._validate import as_bounds, as_point, check_range
 
 # The straight training flight along +x is defined once, with the contexts it crosses.
-from cnmhe.world._contexts import TRAINING_LINE_END, TRAINING_LINE_START
+from cnmhe.world import TRAINING_LINE_END, TRAINING_LINE_START
 
 DEFAULT_BOUNDS_LO = (0.0, 0.0, 0.0)  # m, the three test environments
 DEFAULT_BOUNDS_HI = (1.5, 1.5, 1.0)
@@ -168,7 +170,8 @@ def make_trajectory(name: str, bounds_lo=DEFAULT_BOUNDS_LO, bounds_hi=DEFAULT_BO
         return figure8(bounds_lo, bounds_hi, **kw)
     lo, hi = as_bounds(bounds_lo, bounds_hi)
     traj = line(**kw)
-    for field, point in (("start", traj.segments[1].p0), ("end", traj.segments[1].p1)):
+    cruise = cast(Move, traj.segments[1])  # line() lays out (rise, cruise, hold)
+    for field, point in (("start", cruise.p0), ("end", cruise.p1)):
         if np.any(np.asarray(point) < lo) or np.any(np.asarray(point) > hi):
             raise ValueError(f"line {field} = {point} is outside bounds_lo = {lo.tolist()}, "
                              f"bounds_hi = {hi.tolist()}; move it inside or widen the bounds")

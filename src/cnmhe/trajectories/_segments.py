@@ -33,7 +33,8 @@ class Hold:
 
     def evaluate(self, tau: np.ndarray) -> Derivs:
         n = np.asarray(tau).shape[0]
-        return np.tile(np.asarray(self.point), (n, 1)), *(np.zeros((n, 3)) for _ in range(3))
+        return (np.tile(np.asarray(self.point), (n, 1)), np.zeros((n, 3)), np.zeros((n, 3)),
+                np.zeros((n, 3)))
 
 
 @dataclass(frozen=True)

@@ -30,10 +30,11 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax
+import jax.core
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._types import Array, Float
+from cnmhe._types import Array, ArrayLike, Float
 
 _LN2 = float(np.log(2.0))
 _ONSET_DIAMETERS = 0.25  # length of the smooth onset in front of the outlet, in diameters
@@ -79,9 +80,10 @@ class Fan(eqx.Module):
     spread_S: Float[Array, ""]
     shear_gain: Float[Array, ""]
 
-    def __init__(self, position_w, direction_w, diameter, outlet_speed,
-                 turbulence_intensity=0.1, core_diameters=5.5, decay_B=5.9, spread_S=0.094,
-                 shear_gain=1.0):
+    def __init__(self, position_w, direction_w, diameter: ArrayLike, outlet_speed: ArrayLike,
+                 turbulence_intensity: ArrayLike = 0.1, core_diameters: ArrayLike = 5.5,
+                 decay_B: ArrayLike = 5.9, spread_S: ArrayLike = 0.094,
+                 shear_gain: ArrayLike = 1.0):
         position = _as_float(position_w)
         direction = _as_float(direction_w)
         if _is_concrete(direction):
