@@ -12,11 +12,12 @@ import io
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from cnmhe.io import atomic_write_bytes
 
 FORMAT = "cnmhe-performance-table"
 VERSION = 1
@@ -140,13 +141,14 @@ class PerformanceTable:
         return buf.getvalue()
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write as .csv or .json (by suffix), atomically: a temporary file, then os.replace."""
+        """Write as .csv or .json (by suffix), atomically (`cnmhe.io.atomic_write_bytes`)."""
         path = Path(path)
         text = {".csv": self.to_csv, ".json": self.to_json}.get(path.suffix)
         if text is None:
             raise ValueError(f"PerformanceTable.save: suffix must be .csv or .json, got "
                              f"{path.suffix!r}")
-        _atomic_write(path, text().encode())
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(path, text().encode())
         return path
 
     @classmethod
@@ -202,21 +204,6 @@ def _parse_csv(text: str) -> dict:
                    "values": [r[1:] for r in body_rows]}
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def plot_table(table: PerformanceTable, path: str | os.PathLike) -> Path:
     """Heat map of V (models x contexts) with every cell annotated and the best model per
     context (column) boxed and bold; written atomically (format from the suffix, e.g. .png).
@@ -255,5 +242,6 @@ def plot_table(table: PerformanceTable, path: str | os.PathLike) -> Path:
                  fontsize=9)
     buf = io.BytesIO()
     fig.savefig(buf, format=path.suffix.lstrip(".") or "png", dpi=120)
-    _atomic_write(path, buf.getvalue())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, buf.getvalue())
     return path

@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 
 def _temp_path(target: Path) -> Path:
-    # Same folder as the target so that the final rename never crosses file systems; the
-    # leading dot keeps the temporary file out of casual listings and globs like "*.csv".
-    fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    os.close(fd)
-    return Path(name)
+    # In a private hidden folder beside the target: the final rename never crosses file
+    # systems, the temporary file keeps the target's name (libraries that pick a format from
+    # the suffix, as matplotlib does, see ".png"), and globs like "*.csv" never see it.
+    folder = tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    return Path(folder) / target.name
 
 
 def _fsync(path: Path) -> None:
@@ -57,8 +58,7 @@ def atomic_paths(targets: Sequence[str | os.PathLike]) -> Iterator[list[Path]]:
             os.replace(temp, final)
     finally:
         for temp in temps:
-            with contextlib.suppress(FileNotFoundError):
-                temp.unlink()
+            shutil.rmtree(temp.parent, ignore_errors=True)
 
 
 @contextlib.contextmanager

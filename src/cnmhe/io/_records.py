@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from cnmhe.io._atomic import atomic_path
 
 _AXES = {3: ("x", "y", "z"), 4: ("w", "x", "y", "z")}
 
@@ -34,14 +34,8 @@ def write_record(rec, path: str | Path, extra_meta: dict | None = None) -> Path:
     """Write the record as Parquet at path (temporary file, then rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(record_table(rec, extra_meta), tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path
 
 
