@@ -9,7 +9,7 @@ The logs are the shipped example logs' packets repeated to 60 s (3000 packets ea
 --model the NeuroMHE has an untrained WeightNet (cnmhe.learning's; the fixed-weight MHE if that
 network is not available), which costs the same per step as a trained one. A batch is one
 `replay_batch` call: one vmapped scan, split over the CPU devices (one per core, see
-cnmhe/_devices.py). Each figure is the best of --repeats runs after a compile run; the table
+cnmhe/runtime/_devices.py). Each figure is the best of --repeats runs after a compile run; the table
 also gives the spread (slowest / best - 1), since other work on the machine slows some runs.
 JSON keys: flights_per_s (deployed, batch --batch), the table's rows, and the machine.
 """
