@@ -25,7 +25,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from cnmhe.contextual._table import PerformanceTable
-from cnmhe.io import atomic_write_text
+from cnmhe.io import atomic_write_text, json_default
 from cnmhe.learning import read_meta
 from cnmhe.world import CONTEXT_NAMES
 
@@ -184,14 +184,8 @@ def write_manifest(root: str | Path, manifest: BankManifest,
         table.save(root / "V.csv")
     path = root / "manifest.json"
     atomic_write_text(path, json.dumps(manifest.to_json(entries, table is not None), indent=1,
-                                       default=_jsonable))
+                                       default=json_default))
     return path
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray | np.generic):
-        return x.tolist()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def load_bank(root: str | Path) -> ModelBank:

@@ -35,7 +35,7 @@ from cnmhe.contextual import (
 from cnmhe.experiments._grid import evaluate, grid_flights
 from cnmhe.experiments._resolve import resolve_method
 from cnmhe.experiments._simsource import SimSource
-from cnmhe.io import atomic_write_text, write_record
+from cnmhe.io import atomic_write_text, json_default, write_record
 from cnmhe.learning import LossConfig, TrainConfig, read_meta
 from cnmhe.report import EvalResults, FlightRow, load_records, write_report
 from cnmhe.world import CONTEXT_NAMES, context_by_name
@@ -131,7 +131,7 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
                 write_record(rec, path)
                 row["record"] = str(path.relative_to(out))
         rows += r
-        atomic_write_text(cache, json.dumps({"key": key, "rows": r}, default=_num))
+        atomic_write_text(cache, json.dumps({"key": key, "rows": r}, default=json_default))
     timings["flights"] = time.perf_counter() - t1
 
     t2 = time.perf_counter()
@@ -159,7 +159,7 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     write_report(out, results, selection=trace, table=V, study=study, records=recs,
                  manifest=manifest)
     manifest["timings"]["total"] = time.perf_counter() - t0
-    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1, default=_num))
+    atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1, default=json_default))
     return manifest
 
 
@@ -170,9 +170,3 @@ def _trace_from_manifest(selector: dict | None, space, V, budget: int):
     rows = {n: full[i] for i, n in enumerate(V.model_names)}
     config = SelectionConfig.from_manifest(selector)
     return select_contexts(space, budget, lambda i: rows[space.names[i]], config)
-
-
-def _num(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(type(x).__name__)

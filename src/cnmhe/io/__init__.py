@@ -25,6 +25,7 @@ from cnmhe.io._frames import (
     quat_to_euler_zyx,
     rot_ned_frd_to_enu_flu,
 )
+from cnmhe.io._json import json_default
 from cnmhe.io._logfile import read_log, sidecar_path, write_log
 from cnmhe.io._meta import FRAMES, SCHEMA_VERSION, LogMeta, ThrustMap
 from cnmhe.io._records import write_record
@@ -47,7 +48,7 @@ __all__ = [
     "LogValidationWarning", "ResampleReport", "ThrustMap", "ValidationConfig", "atomic_path",
     "atomic_paths", "atomic_write_bytes", "atomic_write_text", "check_columns", "process_alive",
     "euler_zyx_to_quat", "frd_to_flu", "import_crazyflie", "import_csv", "import_ulog",
-    "ned_to_enu", "quat_ned_frd_to_enu_flu", "quat_to_euler_zyx", "read_log", "resample_log",
-    "rot_ned_frd_to_enu_flu", "sidecar_path", "validate_columns", "validate_log", "write_log",
-    "write_record",
+    "json_default", "ned_to_enu", "quat_ned_frd_to_enu_flu", "quat_to_euler_zyx", "read_log",
+    "resample_log", "rot_ned_frd_to_enu_flu", "sidecar_path", "validate_columns", "validate_log",
+    "write_log", "write_record",
 ]
