@@ -27,8 +27,8 @@ from cnmhe.control._gains import LeeGains
 from cnmhe.control._setpoint import Setpoint
 from cnmhe.dynamics import GRAVITY, VehicleParams, quat_to_rot, vee
 
-if TYPE_CHECKING:  # control sits below estimation: it reads a NavState by its fields only
-    from cnmhe.estimation._nav import NavState
+if TYPE_CHECKING:  # for the annotation only: the controller reads a NavState by its fields
+    from cnmhe.estimation import NavState
 
 # A desired force below this fraction of the weight is a free-fall command: its direction is
 # meaningless, so the controller holds the current thrust axis instead of dividing by ~0.

@@ -77,8 +77,8 @@ class DisturbanceEKFConfig(eqx.Module):
             if value is None and name in ("prior_v", "prior_omega"):
                 continue
             ok = (isinstance(value, int | float | np.floating) and not isinstance(value, bool)
-                  and np.isfinite(value))
-            if not ok or value <= 0:
+                  and np.isfinite(value) and value > 0)
+            if not ok:
                 raise ValueError(f"DisturbanceEKFConfig.{name} = {value!r}: must be a positive "
                                  "finite number (SI units)")
 

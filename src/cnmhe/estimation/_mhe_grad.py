@@ -24,6 +24,8 @@ the rotational block (6 x 6, 14 columns) instead of 12 x 12 with 25 columns, and
 are scattered back into X (N+1, 12, 25).
 """
 
+from typing import Literal, overload
+
 import jax
 import jax.numpy as jnp
 
@@ -46,10 +48,26 @@ _CHAIN_COLS = tuple((i, 3 + i, 12, 13 + max(i - 1, 0), 18, 19 + i) for i in rang
 _ROT_COLS = (6, 7, 8, 9, 10, 11, 12, 15, 16, 17, 18, 22, 23, 24)
 
 
+Sensitivity = Float[Array, "n1 12 25"]
+# With full=True, also the rotational block's dw_t/dtheta and its costates' derivative.
+SensitivityParts = tuple[Sensitivity, Float[Array, "n 3 14"], Float[Array, "n 6 14"]]
+
+
+@overload
 def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
                        theta: Float[Array, "25"], x: Float[Array, "n1 12"],
                        w: Float[Array, "n 6"], lam: Float[Array, "n 12"], horizon: int,
-                       r11: float, eps: float, full: bool = False):
+                       r11: float, eps: float, full: Literal[False] = False) -> Sensitivity: ...
+@overload
+def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
+                       theta: Float[Array, "25"], x: Float[Array, "n1 12"],
+                       w: Float[Array, "n 6"], lam: Float[Array, "n 12"], horizon: int,
+                       r11: float, eps: float, full: Literal[True]) -> SensitivityParts: ...
+def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
+                       theta: Float[Array, "25"], x: Float[Array, "n1 12"],
+                       w: Float[Array, "n 6"], lam: Float[Array, "n 12"], horizon: int,
+                       r11: float, eps: float, full: bool = False
+                       ) -> Sensitivity | SensitivityParts:
     """dx_k/dtheta (N+1, 12, 25) at the solution (x, w, lam) of `window` for weights theta.
 
     Args:

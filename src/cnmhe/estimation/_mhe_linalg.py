@@ -39,19 +39,19 @@ def cholesky(A: Float[Array, "... n n"]) -> Float[Array, "... n n"]:
     callers' finiteness checks catch.
     """
     n = A.shape[-1]
-    L = [[None] * n for _ in range(n)]
+    L: dict[tuple[int, int], Array] = {}  # (i, j) -> entry, filled column by column, j <= i
     zero = jnp.zeros_like(A[..., 0, 0])
     for j in range(n):
         d = A[..., j, j]
         for k in range(j):
-            d = d - L[j][k] * L[j][k]
-        L[j][j] = jnp.sqrt(d)
+            d = d - L[j, k] * L[j, k]
+        L[j, j] = jnp.sqrt(d)
         for i in range(j + 1, n):
             e = A[..., i, j]
             for k in range(j):
-                e = e - L[i][k] * L[j][k]
-            L[i][j] = e / L[j][j]
-    rows = [jnp.stack([L[i][j] if j <= i else zero for j in range(n)], -1) for i in range(n)]
+                e = e - L[i, k] * L[j, k]
+            L[i, j] = e / L[j, j]
+    rows = [jnp.stack([L[i, j] if j <= i else zero for j in range(n)], -1) for i in range(n)]
     return jnp.stack(rows, -2)
 
 
@@ -72,13 +72,13 @@ def solve_upper_t(L: Float[Array, "... n n"],
                   Y: Float[Array, "... n m"]) -> Float[Array, "... n m"]:
     """X with L^T X = Y (back substitution with the transpose of a lower-triangular L)."""
     n = L.shape[-1]
-    X = [None] * n
+    X: dict[int, Array] = {}  # row -> solution, filled from the last row up
     for i in reversed(range(n)):
         r = Y[..., i, :]
         for k in range(i + 1, n):
             r = r - L[..., k, i, None] * X[k]
         X[i] = r / L[..., i, i, None]
-    return jnp.stack(X, -2)
+    return jnp.stack([X[i] for i in range(n)], -2)
 
 
 def spd_solve(A: Float[Array, "... n n"],

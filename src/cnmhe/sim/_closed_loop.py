@@ -18,13 +18,19 @@ import jax.numpy as jnp
 
 from cnmhe.control import Setpoint, lee_control, mix, thrust_to_omega
 from cnmhe.dynamics import quat_to_rot
-from cnmhe.estimation._ekf import ekf_init, ekf_nav, ekf_step
-from cnmhe.estimation._nav import NavState
-from cnmhe.estimation._protocol import DownlinkMeas, FrameInfo
-from cnmhe.sim._link import link_init, link_step
+from cnmhe.estimation import (
+    DownlinkMeas,
+    EKFState,
+    FrameInfo,
+    NavState,
+    ekf_init,
+    ekf_nav,
+    ekf_step,
+)
+from cnmhe.sim._link import LinkQueue, link_init, link_step
 from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
 from cnmhe.sim._plant import PlantState, hover_state, hub_positions_w, plant_step
-from cnmhe.sim._sensors import sensors_init, sensors_step
+from cnmhe.sim._sensors import SensorBuffer, sensors_init, sensors_step
 from cnmhe.world import gust_init, gust_step, wind_at
 
 
@@ -73,8 +79,8 @@ def _crashed(cfg: LoopConfig, sc: Scenario, s: PlantState) -> jax.Array:
 
 class _Onboard(NamedTuple):
     plant: PlantState
-    sens: object
-    ekf: object
+    sens: SensorBuffer
+    ekf: EKFState
     gust: jax.Array
     f_last: jax.Array
     crashed: jax.Array
@@ -122,9 +128,9 @@ class LoopCarry(NamedTuple):
     """Everything the loop carries from one frame to the next (one flight)."""
 
     onboard: _Onboard
-    est: object
-    uplink: object
-    downlink: object
+    est: object  # the estimator's own state (a pytree)
+    uplink: LinkQueue
+    downlink: LinkQueue
     down_out: Downlink
     F_true: jax.Array
     tau_true: jax.Array

@@ -10,9 +10,10 @@ import numpy as np
 from cnmhe._types import Array, Bool, Float, Int
 from cnmhe.control import LeeGains
 from cnmhe.dynamics import RotorGeometry, VehicleParams, crazyflie21
-from cnmhe.estimation._ekf import EKFConfig
+from cnmhe.estimation import EKFConfig
 from cnmhe.sim._link import LinkConfig
 from cnmhe.sim._sensors import SensorConfig
+from cnmhe.world import WindField
 
 
 class LoopConfig(eqx.Module):
@@ -118,7 +119,7 @@ class Scenario(NamedTuple):
         p0: (3,) start position (on the ground).
     """
 
-    field: object
+    field: WindField
     ref_p: Float[Array, "T 3"]
     ref_v: Float[Array, "T 3"]
     ref_a: Float[Array, "T 3"]

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.runtime._devices import shard_batch
+from cnmhe.runtime import shard_batch
 from cnmhe.sim._closed_loop import init_carry, run_frames
 from cnmhe.sim._loop_types import LoopConfig, Scenario
 
