@@ -5,9 +5,13 @@ steps/s, single and batched (vmap over B windows), and writes a JSON summary wit
 
     python benchmarks/bench_mhe.py --json runs/bench_mhe.json
 
-Keys: solve_grad_ms_single, estimator_steps_per_s_batched, train_step_ms_single (the lead
-adds train_context_s), solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop
-runs it), plus every row of the table. The windows come from a synthetic flight
+Rows: "solve" (one MHE step), "gradient" (the auxiliary MHE's X = dxhat/dtheta of a solved
+step), "solve+gradient" (both, as training calls them) and "train step": exactly what training
+runs per frame, `LearningNeuroMHE.update` (features, theta by the network, solve and X, the
+supervised loss and its chain rule of Eq. 9, clipping and one Adam step).
+Keys: solve_grad_ms_single, estimator_steps_per_s_batched, train_step_ms_single,
+solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop runs it), plus every row
+of the table. The windows come from a synthetic flight
 of the MHE's own model (hover with sinusoidal rates, noisy measurements), so that every solve
 is a realistic warm-started one.
 """
@@ -23,29 +27,29 @@ from pathlib import Path
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optax
 
 import cnmhe
-from cnmhe.estimation._mhe import (
+from cnmhe.estimation import (
+    DownlinkMeas,
+    FrameInfo,
     MHEConfig,
-    measured_features,
+    WeightMap,
+    default_theta,
     mhe_init,
     mhe_sensitivity,
     mhe_step,
     mhe_step_and_sensitivity,
 )
 from cnmhe.estimation._mhe_model import ModelParams, TransitionInputs, step
-from cnmhe.estimation._protocol import DownlinkMeas
-from cnmhe.estimation._weights import WeightMap, default_theta
-from cnmhe.learning._loss import blend_target, loss_and_grad
-from cnmhe.learning._weightnet import WeightNet
-from cnmhe.runtime._devices import shard_batch
+from cnmhe.learning import TrainConfig, build_net, learner
+from cnmhe.runtime import shard_batch
 
 cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0) -> DownlinkMeas:
-    """T packets of a hover with sinusoidal body rates and a constant wind force."""
+    """(packets, frame infos) of T frames of a hover with sinusoidal body rates and a constant
+    wind force (the infos carry the true disturbance, the supervised loss's target)."""
     params = ModelParams.from_vehicle(cfg.vehicle)
     m, J = params.mass, params.inertia
     key = jax.random.PRNGKey(seed)
@@ -61,8 +65,12 @@ def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0) -> DownlinkMeas:
     xs, Ms = jax.lax.scan(body, x0, jnp.arange(T) * cfg.dt)[1]
     noise = 0.02 * jax.random.normal(key, (T, 6))
     q = jnp.tile(jnp.array([1.0, 0.0, 0.0, 0.0]), (T, 1))
-    return DownlinkMeas(xs[:, :3] + noise[:, :3], xs[:, 6:9] + noise[:, 3:], q,
+    meas = DownlinkMeas(xs[:, :3] + noise[:, :3], xs[:, 6:9] + noise[:, 3:], q,
                         jnp.full(T, m * 9.81), Ms, jnp.ones(T, bool))
+    t = jnp.arange(T) * cfg.dt
+    info = FrameInfo(t, jnp.zeros((T, 3)), jnp.zeros((T, 3)), jnp.zeros((T, 3)), xs[:, 3:6],
+                     xs[:, 9:12], jnp.zeros(T, jnp.int32))
+    return meas, info
 
 
 def timed(fn, *args, repeats: int) -> float:
@@ -94,50 +102,49 @@ def main(argv=None) -> dict:
     cfg = MHEConfig(horizon=args.horizon, iterations=args.iterations, tol=args.tol)
     wm = WeightMap(horizon=cfg.horizon, r11=cfg.r11)
     theta = jnp.asarray(default_theta(cfg.dt))
-    net = WeightNet.scaled(jax.random.PRNGKey(0), default_theta(cfg.dt), wm)
-    opt = optax.adam(1e-4)
-    opt_state = opt.init(eqx.filter(net, eqx.is_array))
-    W = jnp.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+    # The learning NeuroMHE as training builds it (TrainConfig's loss, optimiser and network).
+    train_cfg = TrainConfig(horizon=cfg.horizon)
+    net = build_net(train_cfg.net, jax.random.key(train_cfg.init_seed), wm, cfg.dt)
+    est = learner(train_cfg, cfg, train_cfg.loss.as_loss(), net,
+                  train_cfg.optimiser.init(eqx.filter(net, eqx.is_array)), delay=1)
 
-    # A warm estimator state (full window), and one more packet to step with.
-    packets = synthetic_packets(cfg, 3 * (cfg.horizon + 1) + 1)
-    state = mhe_init(cfg)
+    # Warm states (full window, known targets), and one more frame to step with.
+    packets, infos = synthetic_packets(cfg, 3 * (cfg.horizon + 1) + 1)
+    frame = lambda k: (jax.tree.map(lambda a: a[k], packets), jax.tree.map(lambda a: a[k], infos))
+    state, learn = mhe_init(cfg), est.init()
     warm = jax.jit(lambda s, m: mhe_step(cfg, s, m, theta))
+    warm_learn = eqx.filter_jit(lambda st, m, i: est.update(st, m, i)[0])
     for k in range(packets.f.shape[0] - 1):
-        state, _ = warm(state, jax.tree.map(lambda a, k=k: a[k], packets))
-    meas = jax.tree.map(lambda a: a[-1], packets)
+        state, _ = warm(state, frame(k)[0])
+        learn = warm_learn(learn, *frame(k))
+    meas, info = frame(-1)
     _, sol = warm(state, meas)
 
-    def train_step(net, opt_state, state, meas):
-        features = measured_features(state, meas)
-        theta_n = wm(net(features))
-        state, sol, X = mhe_step_and_sensitivity(cfg, state, meas, theta_n)
-        target = blend_target(jnp.zeros_like(sol.window.y), sol.window.y)
-        L, grads = loss_and_grad(net, wm, features, sol, X, target, W)
-        updates, opt_state = opt.update(grads, opt_state, eqx.filter(net, eqx.is_array))
-        return eqx.apply_updates(net, updates), opt_state, state, L
+    def train_step(st, m, i):  # exactly what training runs per frame
+        return est.update(st, m, i)[0]
 
     fns = {
         "solve": (lambda s, m: mhe_step(cfg, s, m, theta), (state, meas)),
         "gradient": (lambda so: mhe_sensitivity(cfg, so, theta), (sol,)),
         "solve+gradient": (lambda s, m: mhe_step_and_sensitivity(cfg, s, m, theta),
                            (state, meas)),
-        "train step": (train_step, (net, opt_state, state, meas)),
+        "train step": (train_step, (learn, meas, info)),
     }
     # The same steps as the closed loop runs them: a lax.scan over S packets, per step. The jit
     # call of a single step also pays the dispatch of its ~40 input and output buffers.
     S = 100
     seq = jax.tree.map(lambda a: jnp.broadcast_to(a, (S,) + a.shape), meas)
+    info_seq = jax.tree.map(lambda a: jnp.broadcast_to(a, (S,) + a.shape), info)
     scans = {
         "solve": lambda s, ms: jax.lax.scan(
             lambda c, m: (mhe_step(cfg, c, m, theta)[0], None), s, ms)[0],
         "solve+gradient": lambda s, ms: jax.lax.scan(
             lambda c, m: (mhe_step_and_sensitivity(cfg, c, m, theta)[0], None), s, ms)[0],
-        "train step": lambda n, o, s, ms: jax.lax.scan(
-            lambda c, m: (train_step(*c, m)[:3], None), (n, o, s), ms)[0],
+        "train step": lambda st, ms, infos: jax.lax.scan(
+            lambda c, mi: (train_step(c, *mi), None), st, (ms, infos))[0],
     }
     scan_args = {"solve": (state, seq), "solve+gradient": (state, seq),
-                 "train step": (net, opt_state, state, seq)}
+                 "train step": (learn, seq, info_seq)}
     B = args.batch
     batch = lambda t: jax.tree.map(lambda a: jnp.broadcast_to(a, (B,) + a.shape), t)
     # All single calls first, then the scans, then the batches: a batched call leaves large

@@ -14,12 +14,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import cnmhe.learning._train as T
+import cnmhe.learning._checkpoint as C
 from cnmhe.cli import app
-from cnmhe.estimation._mhe import MHEConfig
-from cnmhe.estimation._weights import WeightMap
-from cnmhe.learning._nets import build_net
-from cnmhe.world import context_by_name
+from cnmhe.estimation import MHEConfig, WeightMap
+from cnmhe.learning import TrainConfig, build_net
 
 CONTEXTS = ["no_wind", "headwind_high"]
 
@@ -29,29 +27,30 @@ STATE = textwrap.dedent("""
     import os, sys
     import equinox as eqx, jax, jax.numpy as jnp
     import cnmhe; cnmhe.configure()
-    import cnmhe.learning._train as T
-    from cnmhe.estimation._mhe import MHEConfig
-    from cnmhe.estimation._weights import WeightMap
-    from cnmhe.learning._nets import build_net
-    from cnmhe.world import context_by_name
+    import cnmhe.learning._checkpoint as C
+    from cnmhe.estimation import MHEConfig, WeightMap
+    from cnmhe.learning import TrainConfig, build_net, model_meta
 
-    cfg = T.TrainConfig(max_episodes=5, samples=1)
+    cfg = TrainConfig(max_episodes=5, samples=1)
     wm, mhe = WeightMap(horizon=cfg.horizon), MHEConfig(horizon=cfg.horizon)
-    ctxs = [context_by_name(c) for c in {contexts!r}]
-    opt = T.optimiser(cfg)
+    names = {contexts!r}
+    opt = cfg.optimiser
 
     def fill(tree, e):
         return jax.tree.map(lambda x: jnp.full_like(x, e) if eqx.is_array(x) else x, tree)
 
     def state(e):
-        nets = [fill(build_net(cfg.net, jax.random.key(0), wm, mhe.dt), e) for _ in ctxs]
+        nets = [fill(build_net(cfg.net, jax.random.key(0), wm, mhe.dt), e) for _ in names]
         opts = [fill(opt.init(eqx.filter(n, eqx.is_array)), e) for n in nets]
         curves = [[{{"episode": k + 1, "mean_loss": 1.0 / (k + 1)}} for k in range(e)]
-                  for _ in ctxs]
-        return nets, opts, curves, [None] * len(ctxs)
+                  for _ in names]
+        return C.Progress(e, nets, opts, curves, [None] * len(names))
 
     def save(e):
-        T._save_checkpoint(__import__("pathlib").Path({ckdir!r}), ctxs, cfg, *state(e))
+        st = state(e)
+        meta_of = lambda i, net, done: model_meta(cfg, mhe, names[i], st.curves[i], done)
+        C.save_checkpoint(__import__("pathlib").Path({ckdir!r}), names, cfg.as_dict(), st,
+                          meta_of)
 """)
 
 
@@ -61,19 +60,20 @@ def _run(tmp_path, body: str) -> int:
     return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode
 
 
-def _load(tmp_path, cfg=None):
-    cfg = cfg or T.TrainConfig(max_episodes=5, samples=1)
+def _load(tmp_path, cfg=None, data=None):
+    cfg = cfg or TrainConfig(max_episodes=5, samples=1)
     wm, mhe = WeightMap(horizon=cfg.horizon), MHEConfig(horizon=cfg.horizon)
-    ctxs = [context_by_name(c) for c in CONTEXTS]
-    like = [T.optimiser(cfg).init(eqx.filter(build_net(cfg.net, jax.random.key(0), wm, mhe.dt),
-                                             eqx.is_array)) for _ in ctxs]
-    return T._load_checkpoint(tmp_path / "ck", ctxs, cfg, wm, mhe, like)
+    skeleton = lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm, mhe.dt)
+    like = [cfg.optimiser.init(eqx.filter(build_net(cfg.net, jax.random.key(0), wm, mhe.dt),
+                                          eqx.is_array)) for _ in CONTEXTS]
+    return C.load_checkpoint(tmp_path / "ck", CONTEXTS, cfg.as_dict(), skeleton, like, data)
 
 
 def _episode_of(tmp_path) -> int:
     """The episode of the resumed state, after checking that every part agrees on it."""
-    nets, opts, curves, _ = _load(tmp_path)
-    seen = set()
+    st = _load(tmp_path)
+    seen = {st.episodes}
+    nets, opts, curves = st.nets, st.opt_states, st.curves
     for net, opt, curve in zip(nets, opts, curves, strict=True):
         for leaf in jax.tree.leaves(eqx.filter(net, eqx.is_array)) + jax.tree.leaves(opt):
             seen.update(np.unique(np.asarray(leaf)).tolist())
@@ -86,26 +86,26 @@ KILLS = {
     # while the staging folder is half written: after the first model file
     "mid-write": """
         save(1)
-        real = T.save_model
+        real = C.save_model
         n = [0]
         def dying(*a, **k):
             n[0] += 1
             if n[0] == 2:
                 os._exit(9)
             return real(*a, **k)
-        T.save_model = dying
+        C.save_model = dying
         save(2)
     """,
     # everything written, the rename not yet done
     "before-rename": """
         save(1)
-        T._publish = lambda staging, final: os._exit(9)
+        C._publish = lambda staging, final: os._exit(9)
         save(2)
     """,
     # renamed, the previous episode not yet removed
     "after-rename": """
         save(1)
-        T._prune = lambda ckdir, keep: os._exit(9)
+        C._prune = lambda ckdir, keep: os._exit(9)
         save(2)
     """,
 }
@@ -124,10 +124,12 @@ def test_a_kill_during_a_checkpoint_write_resumes_consistently(tmp_path, moment,
 
 def test_resume_accepts_another_episode_cap_but_not_other_options(tmp_path):
     assert _run(tmp_path, "save(2)") == 0
-    nets, _, curves, _ = _load(tmp_path, T.TrainConfig(max_episodes=9, samples=1))
-    assert len(curves[0]) == 2
+    st = _load(tmp_path, TrainConfig(max_episodes=9, samples=1))
+    assert st.episodes == 2 and len(st.curves[0]) == 2
     with pytest.raises(ValueError, match=r"\(lr differ\).*only --episodes may change"):
-        _load(tmp_path, T.TrainConfig(max_episodes=5, samples=1, lr=1e-3))
+        _load(tmp_path, TrainConfig(max_episodes=5, samples=1, lr=1e-3))
+    with pytest.raises(ValueError, match="made from other training data"):
+        _load(tmp_path, data={"logs": ["0" * 64]})
 
 
 def test_a_damaged_checkpoint_is_named_not_a_traceback(tmp_path):
@@ -146,14 +148,14 @@ def test_a_checkpoint_of_other_contexts_is_named(tmp_path):
     assert _run(tmp_path, "save(1)") == 0
     state = json.loads((tmp_path / "ck" / "episode-0001" / "progress.json").read_text())
     assert state["contexts"] == CONTEXTS
-    cfg = T.TrainConfig(max_episodes=5, samples=1)
+    cfg = TrainConfig(max_episodes=5, samples=1)
     with pytest.raises(ValueError, match="is for contexts"):
-        T._load_checkpoint(tmp_path / "ck", [context_by_name("no_wind")], cfg, None, None, [])
+        C.load_checkpoint(tmp_path / "ck", ["no_wind"], cfg.as_dict(), None, [])
 
 
 def test_one_episode_cap_is_accepted():
     """`--episodes 1` used to fail on an option the user never set (min_episodes)."""
-    cfg = T.TrainConfig(max_episodes=1)
+    cfg = TrainConfig(max_episodes=1)
     assert cfg.min_episodes == 1
     r = CliRunner().invoke(app, ["train", "--context", "no_wind", "--episodes", "0"])
     assert r.exit_code == 2 and "--episodes must be >= 1" in r.stderr

@@ -18,13 +18,14 @@ from typer.testing import CliRunner
 from cnmhe.cli import app
 from cnmhe.contextual import PerformanceTable
 from cnmhe.io import read_log, write_log
-from cnmhe.learning._losses import LossConfig, window_loss
-from cnmhe.learning._train import TrainConfig
+from cnmhe.learning import ForceLoss, LossConfig, TrainConfig
 from cnmhe.logs._bank import bank_estimator_from_folder, select_from_logs, train_on_logs
 from cnmhe.logs._estimators import example_log_paths, model_estimator
 from cnmhe.logs._logset import load_log_set, log_context_space, rmse_by_context
 from cnmhe.logs._train import (
+    _fly_jit,
     default_log_config,
+    log_loss,
     log_train_config,
     train_from_logs,
     training_flights,
@@ -59,27 +60,32 @@ def relabel(path, out, label, value=()):
 # -- the force loss ----------------------------------------------------------------------------
 
 def test_force_loss_weighs_the_force_states_only():
-    cfg = LossConfig(kind="force")
-    assert cfg.states == "disturbance"
-    assert np.allclose(cfg.W[:3], 1e4) and np.all(cfg.W[3:] == 0)
+    loss = LossConfig(kind="force").as_loss()
+    assert isinstance(loss, ForceLoss) and loss.states == (3, 4, 5, 9, 10, 11)
+    assert np.allclose(loss.W[:3], 1e4) and np.all(loss.W[3:] == 0)
     info = type("Info", (), {"F_true_w": jnp.array([0.01, -0.02, 0.03]),
                              "tau_true_b": jnp.full(3, jnp.nan)})()
-    target = cfg.target_row(info)
+    target = loss.target_row(info)
     assert np.all(np.isfinite(target)) and np.allclose(target[:3], [0.01, -0.02, 0.03])
     xhat = jax.random.normal(jax.random.key(0), (11, 12)) * 0.01
     tgt = jnp.tile(target, (11, 1))
-    base = window_loss(xhat, tgt, xhat[:, :6], cfg)
+    base = loss(xhat, tgt, xhat[:, :6])
     # moving the torque estimates changes nothing; the loss is the hand formula
     # sum_k |d_f,k - F_ref,k|^2 / (0.01 N)^2 / (N + 1):
-    assert window_loss(xhat.at[:, 9:].add(1.0), tgt, xhat[:, :6], cfg) == pytest.approx(base)
+    assert loss(xhat.at[:, 9:].add(1.0), tgt, xhat[:, :6]) == pytest.approx(base)
     e = xhat[:, 3:6] - tgt[:, :3]
     assert base == pytest.approx(float(jnp.sum(e * e) * 1e4 / 11), rel=1e-12)
 
 
-def test_kinematic_losses_are_refused_for_logs():
-    with pytest.raises(ValueError, match="use --loss force"):
-        log_train_config(TrainConfig(loss=LossConfig(kind="paper")))
-    assert log_train_config(TrainConfig(loss=LossConfig(kind="supervised"))).loss.kind == "force"
+def test_kinematic_losses_are_refused_for_logs_and_supervised_means_force():
+    for kind in ("paper", "blend"):
+        with pytest.raises(ValueError, match="use --loss force"):
+            log_train_config(TrainConfig(loss=LossConfig(kind=kind)))
+    # "supervised" (the command line's default) is the force loss on logs, by name, not rewritten
+    cfg = TrainConfig(loss=LossConfig(kind="supervised", force_scale=0.02))
+    assert log_train_config(cfg) is cfg
+    assert log_loss(cfg.loss) == log_loss(LossConfig(kind="force", force_scale=0.02))
+    assert log_loss(cfg.loss) == ForceLoss(0.02)
 
 
 # -- the data set ------------------------------------------------------------------------------
@@ -158,15 +164,21 @@ def test_training_from_logs_lowers_the_force_error_and_records_its_logs(logset, 
     assert np.allclose(row, rm[name], rtol=1e-12)
 
 
-def test_training_is_deterministic(logset):
+def test_training_is_deterministic_and_compiles_once(logset):
+    """Two trainings in one process give the same model from one compiled scan: the optimiser
+    and the loss are static values that compare equal, not new objects."""
     idx = logset.train["updraft_high"]
     fl = training_flights([logset.preps[i] for i in idx], ["u"])
     cfg = default_log_config(episodes=2)
     a = train_from_logs(fl, "updraft_high", cfg, vehicle=logset.vehicle)
-    b = train_from_logs(fl, "updraft_high", cfg, vehicle=logset.vehicle)
+    compiled = _fly_jit._cached._cache_size()
+    b = train_from_logs(fl, "updraft_high", dataclasses.replace(cfg), vehicle=logset.vehicle)
+    assert _fly_jit._cached._cache_size() == compiled
     assert [c["mean_loss"] for c in a.curve] == [c["mean_loss"] for c in b.curve]
     la, lb = jax.tree.leaves(a.net), jax.tree.leaves(b.net)
     assert all(np.array_equal(x, y) for x, y in zip(la, lb, strict=True))
+    assert a.meta["mhe"] == {"horizon": cfg.horizon, "dt": 0.02}
+    assert a.meta["training"]["loss"] == "force"
 
 
 # -- selection and the bank --------------------------------------------------------------------

@@ -1,24 +1,26 @@
 """WeightNet, the loss of Eq. 8 and the chain rule of Eq. 9 against autodiff end to end."""
 
-from typing import NamedTuple
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from cnmhe.estimation import WeightMap, check_theta, default_theta, weight_schedule
 from cnmhe.estimation._mhe_solver import solve_window
-from cnmhe.estimation._weights import WeightMap, check_theta, default_theta, weight_schedule
-from cnmhe.learning._loss import blend_target, loss_and_grad, window_loss
-from cnmhe.learning._weightnet import WeightNet
+from cnmhe.learning import (
+    BlendLoss,
+    ForceLoss,
+    LossConfig,
+    PaperLoss,
+    SupervisedLoss,
+    WeightNet,
+    blend_target,
+    chain_rule,
+)
 from test_mhe_data import CFG, DT, MODEL, N, fly, quick_jit, run_flight, sensitivity, solve, take
 
 WM = WeightMap(horizon=N)
-
-
-class _Sol(NamedTuple):  # what loss_and_grad reads from an MHESolution
-    xhat: jax.Array
 
 
 def test_shapes_and_initial_theta():
@@ -50,19 +52,44 @@ def test_input_and_width_checks():
     assert net.in_scale == (2.0,) * 6
 
 
-def test_window_loss_hand_values():
-    xhat = jnp.zeros((3, 12)).at[:, 0].set(1.0).at[:, 3].set(0.5)
-    target = jnp.zeros((3, 6))
-    W = jnp.array([2.0, 1, 1, 1, 1, 1])
-    assert float(window_loss(xhat, target, W)) == pytest.approx(3 * 2.0 * 1.0)
-    assert float(window_loss(xhat, target, W, "disturbance")) == pytest.approx(3 * 2.0 * 0.25)
-    assert float(window_loss(xhat, target, jnp.diag(W))) == pytest.approx(6.0)
-    with pytest.raises(ValueError, match="states = 'position'"):
-        window_loss(xhat, target, W, "position")
+def test_window_losses_hand_values():
+    """Eq. 8 divided by the window's N + 1 points, on the states, W and target of each kind."""
+    xhat = jnp.zeros((3, 12)).at[:, 0].set(1.0).at[:, 3].set(0.5).at[:, 9].set(2e-5)
+    zero = jnp.zeros((3, 6))
+    # paper: v_x error 1 m/s at W = 1 / (0.5 m/s)^2
+    assert float(PaperLoss(v_scale=0.5)(xhat, zero, zero)) == pytest.approx(4.0)
+    # blend: the target is 0.6 reference + 0.4 measurement; a measured v_x of 1 m/s is 0.4 of it
+    y = zero.at[:, 0].set(1.0)
+    assert float(BlendLoss(v_scale=0.5)(xhat, zero, y)) == pytest.approx(4.0 * 0.6**2)
+    # supervised: d_f,x error 0.5 N at 1 / (0.5 N)^2, d_t,x error 2e-5 N m at 1 / (1e-5 N m)^2
+    sup = SupervisedLoss(force_scale=0.5, torque_scale=1e-5)
+    assert float(sup(xhat, zero, zero)) == pytest.approx(1.0 + 4.0)
+    # force: the torque rows weigh nothing
+    assert float(ForceLoss(force_scale=0.5)(xhat, zero, zero)) == pytest.approx(1.0)
     ref, meas = jnp.ones((3, 6)), jnp.zeros((3, 6))
     np.testing.assert_allclose(blend_target(ref, meas), 0.6)
     with pytest.raises(ValueError, match="ref_weight = 1.5"):
         blend_target(ref, meas, 1.5)
+
+
+def test_loss_config_builds_each_kind_with_its_scales():
+    built = {k: LossConfig(kind=k, force_scale=0.02).as_loss()
+             for k in ("paper", "blend", "supervised", "force")}
+    assert [type(v) for v in built.values()] == [PaperLoss, BlendLoss, SupervisedLoss, ForceLoss]
+    assert all(v.kind == k for k, v in built.items())
+    np.testing.assert_allclose(built["supervised"].W, [2500.0] * 3 + [1e10] * 3)
+    np.testing.assert_allclose(built["force"].W, [2500.0] * 3 + [0.0] * 3)
+    np.testing.assert_allclose(built["paper"].W, [400.0] * 3 + [4.0] * 3)
+    assert LossConfig().kind == "supervised"  # the command line's default
+    # value objects: equal settings are equal and hash alike (static fields of a compiled step)
+    assert LossConfig().as_loss() == SupervisedLoss() and hash(LossConfig().as_loss()) == hash(
+        SupervisedLoss())
+    with pytest.raises(ValueError, match="LossConfig.kind = 'position'"):
+        LossConfig(kind="position")
+    with pytest.raises(ValueError, match="BlendLoss.blend = 1.5"):
+        BlendLoss(blend=1.5)
+    with pytest.raises(ValueError, match="ForceLoss.force_scale = 0.0"):
+        ForceLoss(force_scale=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -73,35 +100,40 @@ def problem():
     win = win._replace(X_bar=jnp.zeros_like(win.X_bar))
     net = WeightNet(jax.random.PRNGKey(3), CFG_THETA, WM, init_scale=0.3)
     features = win.y[-1]
-    target = blend_target(jnp.zeros((N + 1, 6)), win.y)  # hover reference
-    return fl, win, net, features, target
+    rows = jnp.zeros((N + 1, 6))  # hover reference (the blend adds the measurements)
+    return fl, win, net, features, rows
 
 
 CFG_THETA = default_theta(CFG.dt)
-W_KIN = jnp.array([1.0, 1.0, 1.0, 0.1, 0.1, 0.1])
+LOSS = BlendLoss(v_scale=1.0, omega_scale=10**0.5)  # W = diag(1, 1, 1, 0.1, 0.1, 0.1)
 
 
 @quick_jit
-def end_to_end_grad(net, win, features, target, x0, w0):
+def end_to_end_grad(net, win, features, rows, x0, w0):
     """jax.grad of Eq. 8 through the network, the weight map and 3 unrolled Gauss-Newton
     iterations (warm-started at the solution, so the unrolled derivative has converged: each
     iteration contracts its error by about 1e-4)."""
     def loss(net):
         weights = weight_schedule(WM(net(features)), N, CFG.r11, CFG.eps)
         res = solve_window(MODEL, DT, win, weights, x0, w0, 3)
-        return window_loss(res.x, target, W_KIN)
+        return LOSS(res.x, rows, win.y)
 
     return eqx.filter_value_and_grad(loss)(net)
 
 
 def test_chain_rule_matches_autodiff_through_the_solver(problem):
-    _, win, net, features, target = problem
+    _, win, net, features, rows = problem
     theta = WM(net(features))
     sol = solve(win, theta, jnp.tile(win.xbar, (N + 1, 1)), jnp.zeros((N, 6)))
     X = sensitivity(win, theta, sol.x, sol.w, sol.lam)
-    L, grads = jax.jit(loss_and_grad, static_argnums=(1, 7))(
-        net, WM, features, _Sol(sol.x), X, target, W_KIN, "kinematic")
-    L_ref, grads_ref = end_to_end_grad(net, win, features, target, sol.x, sol.w)
+
+    @eqx.filter_jit
+    def eq9(net, xhat, X):  # what LearningNeuroMHE.update runs: a VJP through the network
+        _, vjp = eqx.filter_vjp(lambda n: WM(n(features)), net)
+        return chain_rule(LOSS, xhat, rows, win.y, X, vjp)
+
+    L, _, grads = eq9(net, sol.x, X)
+    L_ref, grads_ref = end_to_end_grad(net, win, features, rows, sol.x, sol.w)
     assert float(L) == pytest.approx(float(L_ref), rel=1e-12)
     leaves = jax.tree.leaves(eqx.filter(grads, eqx.is_array))
     leaves_ref = jax.tree.leaves(eqx.filter(grads_ref, eqx.is_array))

@@ -28,6 +28,7 @@ from cnmhe.estimation._mhe import (
     mhe_step_and_sensitivity,
 )
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
+from cnmhe.estimation._mhe_model import IDF, IDT, IV, IW
 from cnmhe.estimation._nav import NavState
 from cnmhe.estimation._protocol import DisturbanceEstimator, DownlinkMeas, FrameInfo
 from cnmhe.estimation._weights import (
@@ -43,7 +44,8 @@ from cnmhe.estimation._zero import ZeroEstimator
 __all__ = [
     "STATUS_BAD_INPUT", "STATUS_NONFINITE", "STATUS_NOT_CONVERGED", "STATUS_OK",
     "DisturbanceEKF", "DisturbanceEKFConfig", "DisturbanceEKFState", "DisturbanceEstimator",
-    "DownlinkMeas", "EKFConfig", "EKFState", "FixedWeightMHE", "FixedWeights", "FrameInfo",
+    "DownlinkMeas", "EKFConfig", "EKFState", "FixedWeightMHE", "FixedWeights", "FrameInfo", "IDF",
+    "IDT", "IV", "IW",
     "MHEConfig", "MHESolution", "MHEState", "NavState", "NeuroMHE", "WeightMap", "ZeroEstimator",
     "check_theta", "default_theta", "ekf_init", "ekf_nav", "ekf_predict", "ekf_step",
     "ekf_update", "measured_features", "mhe_carry_sensitivity", "mhe_init", "mhe_sensitivity",

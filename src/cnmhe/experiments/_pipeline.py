@@ -34,8 +34,8 @@ def checkpoint_name(contexts: list[str]) -> str:
 
 def train_job(contexts: list[str], config: dict, models_dir: str, checkpoint_dir: str) -> dict:
     """Train `contexts` (batched) and write models_dir/<context>.cnmhe; returns the curves."""
-    from cnmhe.learning._losses import LossConfig
-    from cnmhe.learning._train import TrainConfig, save_trained, train_contexts
+    from cnmhe.experiments._simtrain import train_contexts
+    from cnmhe.learning import LossConfig, TrainConfig, save_trained
 
     cfg = dict(config)
     cfg["loss"] = LossConfig(**cfg["loss"])

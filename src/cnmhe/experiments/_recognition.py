@@ -75,7 +75,7 @@ def recognition_study(bank_dir: Path, out: Path, seeds: int = 2) -> dict:
     import json
 
     from cnmhe.experiments._resolve import resolve_method
-    from cnmhe.learning._train import EVAL_SEED_BASE, TRAIN_FRAMES
+    from cnmhe.experiments._simtrain import EVAL_SEED_BASE, TRAIN_FRAMES
     from cnmhe.sim import LoopConfig, sim_keys, simulate, stack_scenarios, training_scenario
 
     m = resolve_method("k", bank=bank_dir)

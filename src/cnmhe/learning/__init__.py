@@ -1,24 +1,40 @@
-"""Learning: the WeightNet, the training losses (Eq. 8) and chain rule (Eq. 9), online training
-inside the closed loop, model files."""
+"""Learning: the WeightNet, the training losses (Eq. 8) and their chain rule (Eq. 9), the
+NeuroMHE that learns online, the one trainer (episodes, convergence, checkpoints) whatever the
+data source, and model files. Nothing here imports the simulator or the world's contexts."""
 
 from cnmhe.learning._artifact import load_model, load_net, read_meta, save_model
-from cnmhe.learning._loss import blend_target, loss_and_grad, window_loss
-from cnmhe.learning._losses import LOSS_KINDS, LossConfig
+from cnmhe.learning._checkpoint import latest_checkpoint
+from cnmhe.learning._loss import (
+    LOSS_KINDS,
+    BlendLoss,
+    Eq9,
+    ForceLoss,
+    LossConfig,
+    LossKind,
+    PaperLoss,
+    SupervisedLoss,
+    WindowLoss,
+    blend_target,
+    chain_rule,
+)
 from cnmhe.learning._nets import ConstantNet, build_net, net_spec
-from cnmhe.learning._online import LearningNeuroMHE
-from cnmhe.learning._train import (
-    EVAL_SEED_BASE,
+from cnmhe.learning._online import LearningNeuroMHE, LearnState
+from cnmhe.learning._optim import ClippedAdam
+from cnmhe.learning._trainer import (
     TrainConfig,
+    TrainingSource,
     TrainResult,
+    learner,
+    model_meta,
     save_trained,
-    train_context,
-    train_contexts,
+    train,
 )
 from cnmhe.learning._weightnet import WeightNet
 
 __all__ = [
-    "EVAL_SEED_BASE", "LOSS_KINDS", "ConstantNet", "LearningNeuroMHE", "LossConfig",
-    "TrainConfig", "TrainResult", "WeightNet", "blend_target", "build_net", "load_model",
-    "load_net", "loss_and_grad", "net_spec", "read_meta", "save_model", "save_trained",
-    "train_context", "train_contexts", "window_loss",
+    "LOSS_KINDS", "BlendLoss", "ClippedAdam", "ConstantNet", "Eq9", "ForceLoss",
+    "LearnState", "LearningNeuroMHE", "LossConfig", "LossKind", "PaperLoss", "SupervisedLoss",
+    "TrainConfig", "TrainResult", "TrainingSource", "WeightNet", "WindowLoss", "blend_target",
+    "build_net", "chain_rule", "latest_checkpoint", "learner", "load_model", "load_net",
+    "model_meta", "net_spec", "read_meta", "save_model", "save_trained", "train",
 ]

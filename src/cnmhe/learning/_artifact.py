@@ -19,6 +19,7 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
+import numpy as np
 
 import cnmhe
 from cnmhe.estimation import WeightMap
@@ -56,8 +57,6 @@ def save_model(path: str | Path, net, meta: dict) -> Path:
 
 
 def _jsonable(x):
-    import numpy as np
-
     if isinstance(x, np.ndarray | np.generic):
         return x.tolist()
     raise TypeError(f"not JSON serialisable: {type(x).__name__}")

@@ -1,31 +1,50 @@
-"""The NeuroMHE training loss (Eq. 8) and its gradient by the chain rule of Eq. 9.
+"""The NeuroMHE training losses (Eq. 8) and their gradient by the chain rule of Eq. 9.
 
-    L = sum_{k=0}^{N} (xhat_k - r_k)^T W (xhat_k - r_k)                        (Eq. 8)
-    dL/dvarpi = sum_k dL/dxhat_k  dxhat_k/dtheta  dtheta/dvarpi                 (Eq. 9)
+    L = 1/(N+1) sum_{k=0}^{N} (xhat_k - r_k)^T W (xhat_k - r_k)                       (Eq. 8)
+    dL/dvarpi = sum_k dL/dxhat_k  X_k  dtheta/dvarpi,   X_k = dxhat_k/dtheta          (Eq. 9)
 
-on the kinematic states (v_w, omega_b) against a target r (the reference, or the NeuroMHE
-blend 0.6 reference + 0.4 measurement), or, supervised, on the disturbance states (d_f, d_t)
-against a known disturbance. dxhat/dtheta is the MHE's analytic sensitivity X (N+1, 12, 25)
-(`mhe_sensitivity`); autodiff is used only through the weight map and the network.
+State order of the MHE: x = [v_w (0:3), d_f (3:6), omega_b (6:9), d_t (9:12)]. Each kind of loss is
+a small frozen object that holds its target rule, its diagonal W and the normalisation:
+- `PaperLoss` ("paper"): Eq. 8, the kinematic states (v, omega) of the window against the
+  reference (reference velocity; reference body rate taken as zero: the flights fly at constant
+  yaw);
+- `BlendLoss` ("blend"): the public NeuroMHE code's target, 0.6 reference + 0.4 measurement;
+- `SupervisedLoss` ("supervised"): the disturbance states (d_f, d_t) against the true
+  disturbance, where a simulator gives it (NeuroMHE's supervised set-up);
+- `ForceLoss` ("force"): d_f alone against a reference force: what a flight log gives (a measured
+  residual force, or one from IMU acceleration, thrust and mass), with no torque truth.
+W = diag(1 / scale^2) with typical scales, so that the terms weigh alike; the paper's sum over the
+window is divided by its N + 1 points, so that the loss does not grow with the horizon.
+
+`LossConfig` is the choice a training run records (kind and scales); `LossConfig.as_loss()`
+builds the loss object. `chain_rule` is Eq. 9: the one gradient that training runs. X comes from
+the MHE's analytic sensitivity (`mhe_step_and_sensitivity`); autodiff is used only for dL/dxhat
+and through the weight map and the network (a VJP).
 """
 
-from typing import Literal
+from __future__ import annotations
 
-import equinox as eqx
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar, Literal, NamedTuple
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from cnmhe._types import Array, Float
 
-States = Literal["kinematic", "disturbance"]
-STATES: tuple[str, ...] = ("kinematic", "disturbance")
-_INDEX = {"kinematic": (0, 1, 2, 6, 7, 8), "disturbance": (3, 4, 5, 9, 10, 11)}
+LossKind = Literal["paper", "blend", "supervised", "force"]
+LOSS_KINDS: tuple[str, ...] = ("paper", "blend", "supervised", "force")
+KINEMATIC = (0, 1, 2, 6, 7, 8)  # v_w, omega_b
+DISTURBANCE = (3, 4, 5, 9, 10, 11)  # d_f, d_t
 
 
-def _check_states(states: str) -> tuple[int, ...]:
-    if states not in _INDEX:
-        raise ValueError(f"states = {states!r}; allowed: {STATES}")
-    return _INDEX[states]
+def _check_scales(owner: object, *names: str) -> None:
+    for name in names:
+        v = getattr(owner, name)
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{type(owner).__name__}.{name} = {v!r} must be a positive number")
 
 
 def blend_target(reference: Float[Array, "n1 6"], measured: Float[Array, "n1 6"],
@@ -36,41 +55,166 @@ def blend_target(reference: Float[Array, "n1 6"], measured: Float[Array, "n1 6"]
     return ref_weight * reference + (1.0 - ref_weight) * measured
 
 
-def window_loss(xhat: Float[Array, "n1 12"], target: Float[Array, "n1 6"],
-                W: Float[Array, "6"] | Float[Array, "6 6"],
-                states: States = "kinematic") -> Float[Array, ""]:
-    """Eq. 8 over one window.
+@dataclass(frozen=True)
+class WindowLoss:
+    """Eq. 8 over one window, divided by its N + 1 points (the base of the loss kinds).
+
+    A subclass names the compared states (`states`, 6 indices of x), its diagonal `W` (6,) and
+    its target row r_k (6,) from a frame's `FrameInfo`. Loss objects are frozen and compare by
+    value, so that they can be static fields of a compiled estimator.
+    """
+
+    kind: ClassVar[str]
+    states: ClassVar[tuple[int, ...]]
+
+    @property
+    def W(self) -> np.ndarray:
+        """(6,) diagonal of W over the compared states."""
+        raise NotImplementedError
+
+    def target_row(self, info) -> Float[Array, "6"]:
+        """(6,) r_k of one frame (what the estimator keeps for the window's target)."""
+        raise NotImplementedError
+
+    def target(self, rows: Float[Array, "n1 6"], y: Float[Array, "n1 6"]) -> Float[Array, "n1 6"]:
+        """(N+1, 6) r of the window from its target rows and the measurements y = [v, omega]."""
+        return rows
+
+    def __call__(self, xhat: Float[Array, "n1 12"], rows: Float[Array, "n1 6"],
+                 y: Float[Array, "n1 6"]) -> Float[Array, ""]:
+        """L of Eq. 8 for the estimates xhat (N+1, 12), target rows (N+1, 6), measurements y."""
+        e = xhat[:, jnp.array(self.states)] - self.target(rows, y)
+        return jnp.sum(e * e * jnp.asarray(self.W)) / xhat.shape[0]
+
+
+@dataclass(frozen=True)
+class PaperLoss(WindowLoss):
+    """Eq. 8 on (v_w, omega_b) against the reference; scales in m/s and rad/s."""
+
+    kind: ClassVar[str] = "paper"
+    states: ClassVar[tuple[int, ...]] = KINEMATIC
+    v_scale: float = 0.05
+    omega_scale: float = 0.5
+
+    def __post_init__(self):
+        _check_scales(self, "v_scale", "omega_scale")
+
+    @property
+    def W(self) -> np.ndarray:
+        return np.r_[np.full(3, self.v_scale**-2), np.full(3, self.omega_scale**-2)]
+
+    def target_row(self, info) -> Float[Array, "6"]:
+        return jnp.concatenate([info.ref_v, jnp.zeros(3)])
+
+
+@dataclass(frozen=True)
+class BlendLoss(PaperLoss):
+    """Eq. 8 on (v_w, omega_b) against blend * reference + (1 - blend) * measurement."""
+
+    kind: ClassVar[str] = "blend"
+    blend: float = 0.6
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0.0 <= self.blend <= 1.0:
+            raise ValueError(f"BlendLoss.blend = {self.blend!r} must lie in [0, 1]")
+
+    def target(self, rows, y):
+        return blend_target(rows, y, self.blend)
+
+
+@dataclass(frozen=True)
+class SupervisedLoss(WindowLoss):
+    """Eq. 8 on (d_f, d_t) against the true force (N) and torque (N m)."""
+
+    kind: ClassVar[str] = "supervised"
+    states: ClassVar[tuple[int, ...]] = DISTURBANCE
+    force_scale: float = 0.01
+    torque_scale: float = 1e-5
+
+    def __post_init__(self):
+        _check_scales(self, "force_scale", "torque_scale")
+
+    @property
+    def W(self) -> np.ndarray:
+        return np.r_[np.full(3, self.force_scale**-2), np.full(3, self.torque_scale**-2)]
+
+    def target_row(self, info) -> Float[Array, "6"]:
+        return jnp.concatenate([info.F_true_w, info.tau_true_b])
+
+
+@dataclass(frozen=True)
+class ForceLoss(WindowLoss):
+    """Eq. 8 on d_f against a reference force (N); the torque rows get weight 0 and a zero
+    target (a placeholder: logs carry no torque truth)."""
+
+    kind: ClassVar[str] = "force"
+    states: ClassVar[tuple[int, ...]] = DISTURBANCE
+    force_scale: float = 0.01
+
+    def __post_init__(self):
+        _check_scales(self, "force_scale")
+
+    @property
+    def W(self) -> np.ndarray:
+        return np.r_[np.full(3, self.force_scale**-2), np.zeros(3)]
+
+    def target_row(self, info) -> Float[Array, "6"]:
+        return jnp.concatenate([info.F_true_w, jnp.zeros(3)])
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Which loss a training run uses, and the scales of W (m/s, rad/s, N, N m)."""
+
+    kind: LossKind = "supervised"
+    v_scale: float = 0.05
+    omega_scale: float = 0.5
+    force_scale: float = 0.01
+    torque_scale: float = 1e-5
+    blend: float = 0.6
+
+    def __post_init__(self):
+        if self.kind not in LOSS_KINDS:
+            raise ValueError(f"LossConfig.kind = {self.kind!r}; allowed: {LOSS_KINDS}")
+        _check_scales(self, "v_scale", "omega_scale", "force_scale", "torque_scale")
+        if not 0.0 <= self.blend <= 1.0:
+            raise ValueError(f"LossConfig.blend = {self.blend!r} must lie in [0, 1]")
+
+    def as_loss(self) -> WindowLoss:
+        """The loss object of this kind with these scales."""
+        if self.kind == "paper":
+            return PaperLoss(self.v_scale, self.omega_scale)
+        if self.kind == "blend":
+            return BlendLoss(self.v_scale, self.omega_scale, self.blend)
+        if self.kind == "supervised":
+            return SupervisedLoss(self.force_scale, self.torque_scale)
+        return ForceLoss(self.force_scale)
+
+
+class Eq9(NamedTuple):
+    """What the chain rule gives for one window: L, dL/dtheta (25,) and dL/dvarpi (a pytree
+    like the parameters the VJP was taken of)."""
+
+    L: Float[Array, ""]
+    dL_dtheta: Float[Array, "25"]
+    grads: object
+
+
+def chain_rule(loss: WindowLoss, xhat: Float[Array, "n1 12"], rows: Float[Array, "n1 6"],
+               y: Float[Array, "n1 6"], X: Float[Array, "n1 12 25"],
+               theta_vjp: Callable) -> Eq9:
+    """Eq. 9: dL/dvarpi = (dL/dxhat . X) . dtheta/dvarpi for one MHE step.
 
     Args:
-        xhat: (N+1, 12) the MHE's estimates.
-        target: (N+1, 6) r_k: [v_w, omega_b] for "kinematic", [d_f, d_t] for "disturbance".
-        W: (6,) diagonal or (6, 6) weight (choose it for the units: for disturbances, e.g.
-            1 / (0.01 N)^2 and 1 / (1e-5 N m)^2).
-        states: which states the loss compares.
+        loss: the window loss (Eq. 8).
+        xhat: (N+1, 12) the MHE's estimates; rows: (N+1, 6) the window's target rows; y: (N+1, 6)
+            its measurements [v_w, omega_b] (the blend target uses them).
+        X: (N+1, 12, 25) dxhat/dtheta, the analytic sensitivity of the same step.
+        theta_vjp: the VJP of varpi -> theta = weightmap(net(features)) (from `jax.vjp` or
+            `eqx.filter_vjp`), taken where the step's theta was computed.
     """
-    e = xhat[:, jnp.array(_check_states(states))] - target
-    W = jnp.asarray(W)
-    if W.ndim == 1:
-        return jnp.sum(e * e * W)
-    return jnp.einsum("ki,ij,kj->", e, W, e)
-
-
-def loss_and_grad(net, weightmap, features: Float[Array, "6"], sol, X: Float[Array, "n1 12 25"],
-                  target: Float[Array, "n1 6"], W, states: States = "kinematic"):
-    """L (Eq. 8) and dL/dnet (Eq. 9) for one MHE step.
-
-    Args:
-        net: the network (an Equinox module; e.g. `WeightNet`).
-        weightmap: raw output -> theta (`WeightMap`).
-        features: (6,) the network input the MHE step used (theta = weightmap(net(features))).
-        sol: the step's `MHESolution` (its xhat (N+1, 12) is used).
-        X: (N+1, 12, 25) dxhat/dtheta from `mhe_sensitivity` for that step.
-        target, W, states: as in `window_loss`.
-    Returns:
-        (L, grads) with grads a pytree like net (its array leaves).
-    """
-    L, dL_dx = jax.value_and_grad(window_loss)(sol.xhat, target, W, states)
-    dL_dtheta = jnp.einsum("kx,kxt->t", dL_dx, X)
-    _, vjp = eqx.filter_vjp(lambda n: weightmap(n(features)), net)
-    (grads,) = vjp(dL_dtheta)
-    return L, grads
+    L, dL_dx = jax.value_and_grad(loss)(xhat, rows, y)
+    dL_dtheta = jnp.einsum("ki,kij->j", dL_dx, X)
+    (grads,) = theta_vjp(dL_dtheta)
+    return Eq9(L, dL_dtheta, grads)

@@ -9,7 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.estimation._weights import WeightMap, default_theta
+from cnmhe.estimation import WeightMap, default_theta
+from cnmhe.learning._weightnet import WeightNet
 
 
 class ConstantNet(eqx.Module):
@@ -33,8 +34,6 @@ def build_net(kind: str, key, wm: WeightMap, dt: float = 0.02):
     if kind == "fixed":
         return ConstantNet(jnp.asarray(raw0 / scale), tuple(float(x) for x in scale))
     if kind == "weightnet":
-        from cnmhe.learning._weightnet import WeightNet
-
         return WeightNet.scaled(key, default_theta(dt), wm)
     raise ValueError(f"unknown network kind {kind!r}; allowed: weightnet, fixed")
 

@@ -11,29 +11,31 @@ so a whole training flight is one compiled rollout, and the next flight continue
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optax
 
-from cnmhe.estimation._mhe import (
+from cnmhe.estimation import (
+    IDF,
+    IDT,
     MHEConfig,
     MHEState,
+    WeightMap,
     measured_features,
     mhe_init,
     mhe_step_and_sensitivity,
 )
-from cnmhe.estimation._mhe_model import IDF, IDT
-from cnmhe.estimation._weights import WeightMap
-from cnmhe.learning._losses import LossConfig, window_loss
+from cnmhe.learning._loss import WindowLoss, chain_rule
+from cnmhe.learning._optim import ClippedAdam
 
 
 class LearnState(NamedTuple):
     mhe: MHEState
-    params: object  # the network's array leaves
-    opt_state: object
+    params: Any  # the network's array leaves
+    opt_state: Any
     ring: jax.Array  # (N + 1 + delay, 6) targets aligned with the window
     loss_sum: jax.Array
     n_updates: jax.Array
@@ -47,8 +49,8 @@ class LearningNeuroMHE(eqx.Module):
         cfg: MHE configuration. weightmap: raw output -> theta.
         params: the network's array leaves to start from; static_net: its static part.
         opt_state: the optimiser state to start from (carried across flights).
-        optimiser: the optax transformation (clipping + Adam).
-        loss: LossConfig (which states, which target, weights W).
+        optimiser: `ClippedAdam` (a value: equal settings share one compiled flight).
+        loss: the window loss (`WindowLoss`: which states, which target, W).
         delay: frames between the reference/truth the loop sees and the newest packet (the
             downlink latency in frames).
         learn: take optimiser steps (False: evaluate the same network without learning).
@@ -56,11 +58,11 @@ class LearningNeuroMHE(eqx.Module):
 
     cfg: MHEConfig
     weightmap: WeightMap
-    params: object
-    static_net: object = eqx.field(static=True)
-    opt_state: object
-    optimiser: optax.GradientTransformation = eqx.field(static=True)
-    loss: LossConfig = eqx.field(static=True)
+    params: Any
+    static_net: Any = eqx.field(static=True)
+    opt_state: Any
+    optimiser: ClippedAdam = eqx.field(static=True)
+    loss: WindowLoss = eqx.field(static=True)
     delay: int = eqx.field(static=True, default=1)
     learn: bool = eqx.field(static=True, default=True)
 
@@ -78,7 +80,7 @@ class LearningNeuroMHE(eqx.Module):
         N = self.cfg.horizon
         target_now = self.loss.target_row(info)
         ring = jnp.concatenate([st.ring[1:], target_now[None]], 0)
-        window_target = ring[: N + 1]  # ring[N] is `delay` frames old: the newest packet's time
+        rows = ring[: N + 1]  # ring[N] is `delay` frames old: the newest packet's time
 
         features = measured_features(st.mhe, meas)
 
@@ -87,13 +89,10 @@ class LearningNeuroMHE(eqx.Module):
 
         theta, vjp = jax.vjp(theta_of, st.params)
         mhe, sol, X = mhe_step_and_sensitivity(self.cfg, st.mhe, meas, theta)
-        # Eq. 9: dL/dparams = dL/dxhat . dxhat/dtheta . dtheta/dparams (the last by autodiff).
-        L, dL_dx = jax.value_and_grad(window_loss)(sol.xhat, window_target, sol.window.y,
-                                                    self.loss)
-        dL_dtheta = jnp.einsum("ki,kij->j", dL_dx, X)
-        (g,) = vjp(dL_dtheta)
+        # Eq. 9: dL/dparams = dL/dxhat . X . dtheta/dparams (the last by autodiff).
+        L, dL_dtheta, g = chain_rule(self.loss, sol.xhat, rows, sol.window.y, X, vjp)
         # Learn only from full windows whose solve was accepted and whose targets are known.
-        known = jnp.all(jnp.isfinite(window_target))
+        known = jnp.all(jnp.isfinite(rows))
         ok = (sol.good & (mhe.step > N + self.delay) & jnp.isfinite(L) & known
               & jnp.all(jnp.isfinite(dL_dtheta)))
         if self.learn:

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe._types import Array, Float
-from cnmhe.estimation._weights import WeightMap, check_theta, default_theta
+from cnmhe.estimation import WeightMap, check_theta, default_theta
 
 N_IN, N_OUT, WIDTH = 6, 25, 30
 

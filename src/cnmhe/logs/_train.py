@@ -2,12 +2,15 @@
 
 A log gives the packets the estimator sees and a reference force (a measured residual force, or
 one derived from IMU acceleration, thrust and mass), but no torque truth and no closed loop:
-the learning NeuroMHE (`LearningNeuroMHE`, one Adam step per packet with the analytic MHE
-gradient) is run open loop over each training log in turn with the "force" loss (d_f against
-the reference force; torque rows weighted 0). The network and the Adam state carry from log to
-log and from episode to episode, as in simulated training; an episode is one pass over the
-context's training logs, and training stops when the episode's mean loss changes by less than
-`tol` or after `max_episodes`.
+`LogTraining` is the logs' source of the one trainer (`cnmhe.learning.train`): a sample is one
+open-loop pass of the learning NeuroMHE (one Adam step per packet with the analytic MHE gradient)
+over one training log, with the force loss (d_f against the reference force; torque rows
+weighted 0). An episode is one pass over the context's training logs, in order; the episode
+loop, the stop, checkpoints and the model file are the trainer's, as in simulated training.
+
+On logs "supervised" means the force against the log's reference force, since logs carry no
+torque truth: the CLI's default loss and "force" train alike. "paper" and "blend" compare with
+a reference trajectory, which logs do not carry in this schema, and are refused.
 
 Every log is padded to a multiple of TRAIN_CHUNK frames with lost packets (no update is taken
 on them), so logs of similar length share one compiled scan while little time goes to padding.
@@ -16,23 +19,25 @@ on them), so logs of similar length share one compiled scan while little time go
 from __future__ import annotations
 
 import hashlib
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import equinox as eqx
 import jax
 import numpy as np
-import optax
 
 from cnmhe.dynamics import VehicleParams
-from cnmhe.estimation._mhe import MHEConfig
-from cnmhe.estimation._weights import WeightMap
-from cnmhe.learning._losses import LossConfig
-from cnmhe.learning._nets import build_net, net_spec
-from cnmhe.learning._online import LearningNeuroMHE
-from cnmhe.learning._train import TrainConfig, TrainResult, optimiser
+from cnmhe.estimation import MHEConfig
+from cnmhe.learning import (
+    ForceLoss,
+    LearningNeuroMHE,
+    LossConfig,
+    TrainConfig,
+    TrainResult,
+    learner,
+    train,
+)
 from cnmhe.logs._replay import (
     ESTIMATOR_RATE_HZ,
     PreparedLog,
@@ -45,25 +50,31 @@ from cnmhe.logs._replay import (
 TRAIN_CHUNK = 100  # frames (2 s): a log is flown every episode, so padding costs every time
 
 
-def log_train_config(cfg: TrainConfig) -> TrainConfig:
-    """`cfg` with the force loss (logs carry no torque truth); the loss scales are kept.
-
-    A kinematic loss ("paper", "blend") needs the reference trajectory, which logs do not carry
-    in this schema: it is refused with the fix.
-    """
-    if cfg.loss.kind in ("paper", "blend"):
-        raise ValueError(f"loss = {cfg.loss.kind!r}: training from logs compares the force "
+def log_loss(loss: LossConfig) -> ForceLoss:
+    """The window loss of training on logs: the force loss, for "force" and for "supervised"
+    (its documented alias on logs: the force against the log's reference force, since logs carry
+    no torque truth). A kinematic loss ("paper", "blend") needs the reference trajectory, which
+    logs do not carry in this schema: it is refused with the fix."""
+    if loss.kind in ("paper", "blend"):
+        raise ValueError(f"loss = {loss.kind!r}: training from logs compares the force "
                          "estimate with the log's reference force; use --loss force (or "
                          "supervised, which means the same on logs)")
-    return replace(cfg, loss=replace(cfg.loss, kind="force"))
+    return ForceLoss(loss.force_scale)
 
 
-def _fly(learner: LearningNeuroMHE, meas, info):
+def log_train_config(cfg: TrainConfig) -> TrainConfig:
+    """`cfg` once checked for training on logs (`log_loss`); returned as given, so the model
+    file records the loss the user chose (and, beside it, the force loss that was trained)."""
+    log_loss(cfg.loss)
+    return cfg
+
+
+def _fly(est: LearningNeuroMHE, meas, info):
     def body(st, packet):
-        st, _, _ = learner.update(st, *packet)
+        st, _, _ = est.update(st, *packet)
         return st, None
 
-    st, _ = jax.lax.scan(body, learner.init(_first_packet(meas)), (meas, info))
+    st, _ = jax.lax.scan(body, est.init(_first_packet(meas)), (meas, info))
     return st
 
 
@@ -106,8 +117,52 @@ def training_flights(preps: Sequence[PreparedLog], names: Sequence[str],
     return out
 
 
+class LogTraining:
+    """Flight logs as a `TrainingSource`: sample j is one open-loop pass over training log j.
+
+    Args:
+        flights: the context's training logs (`training_flights`).
+        context: the context label (the one model's name).
+        cfg: the TrainConfig (its loss through `log_loss`). vehicle: the logs' vehicle.
+    """
+
+    no_update_hint = ("check that the logs' reference force is finite where their packets are "
+                      "valid")
+
+    def __init__(self, flights: Sequence[LogFlight], context: str, cfg: TrainConfig,
+                 vehicle: VehicleParams):
+        self.flights = list(flights)
+        if not self.flights:
+            raise ValueError(f"context {context!r}: no training logs")
+        self.cfg, self.vehicle = cfg, vehicle
+        self.loss = log_loss(cfg.loss)
+        self.names = (context,)
+        self.label = f"{context}: "
+        self.n_samples = len(self.flights)
+        self.mhe = MHEConfig(horizon=cfg.horizon, dt=1.0 / ESTIMATOR_RATE_HZ, vehicle=vehicle)
+        self.data = {"logs": [f.digest for f in self.flights]}
+
+    def run(self, sample: int, nets: list, opt_states: list
+            ) -> tuple[list, list, np.ndarray]:
+        fl = self.flights[sample]
+        # delay 0: a log's reference force at row k belongs to the packet of row k.
+        est = learner(self.cfg, self.mhe, self.loss, nets[0], opt_states[0], delay=0)
+        st = _fly_jit(est, fl.meas, fl.info)
+        sums = np.array([[float(st.loss_sum), float(st.grad_norm_sum), int(st.n_updates)]])
+        return [eqx.combine(st.params, est.static_net)], [st.opt_state], sums
+
+    def meta(self, i: int) -> dict:
+        return {"context_index": -1,
+                "vehicle": {"mass": float(self.vehicle.mass),
+                            "inertia": np.asarray(self.vehicle.inertia).tolist()},
+                "training": {"source": "logs", "loss": self.loss.kind,
+                             "logs": [{"name": f.name, "frames": f.n_frames, "sha256": f.digest}
+                                      for f in self.flights]}}
+
+
 def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig | None = None,
-                    *, vehicle: VehicleParams,
+                    *, vehicle: VehicleParams, checkpoint_dir: str | Path | None = None,
+                    resume: bool = False,
                     progress: Callable[[str, int, int], None] | None = None) -> TrainResult:
     """Train one model on the logs of one context.
 
@@ -115,75 +170,22 @@ def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig
         flights: the context's training logs (`training_flights`), flown in this order every
             episode.
         context: the context label (recorded in the model file).
-        cfg: TrainConfig; its loss becomes "force" (`log_train_config`); `samples` is unused
-            (every training log is flown once per episode).
+        cfg: TrainConfig (default `default_log_config()`); its loss must be "force" or
+            "supervised" (the same on logs, `log_loss`); `samples` is unused (every training log
+            is flown once per episode).
         vehicle: the logs' vehicle (mass and inertia of the MHE's model).
+        checkpoint_dir, resume: per-episode checkpoints, as in `cnmhe.learning.train` (a
+            checkpoint of other logs is refused).
         progress: called as progress(message, done, total) after each log.
     Returns:
         TrainResult (net, curve with mean_loss / mean_grad_norm / updates per episode,
         converged, wall_s, meta for the model file).
     """
-    cfg = log_train_config(cfg or TrainConfig())
-    flights = list(flights)
-    if not flights:
-        raise ValueError(f"context {context!r}: no training logs")
-    mhe_cfg = MHEConfig(horizon=cfg.horizon, dt=1.0 / ESTIMATOR_RATE_HZ, vehicle=vehicle)
-    wm = WeightMap(horizon=cfg.horizon)
-    opt = optimiser(cfg)
-    net = build_net(cfg.net, jax.random.key(cfg.init_seed), wm, mhe_cfg.dt)
-    params, static = eqx.partition(net, eqx.is_array)
-    opt_state = opt.init(params)
-    curve, done = [], None
-    t_start = time.perf_counter()
-    total = cfg.max_episodes * len(flights)
-    for episode in range(cfg.max_episodes):
-        t0 = time.perf_counter()
-        sums = np.zeros(3)
-        for j, fl in enumerate(flights):
-            # delay 0: a log's reference force at row k belongs to the packet of row k.
-            learner = LearningNeuroMHE(mhe_cfg, wm, params, static, opt_state, opt, cfg.loss,
-                                       delay=0)
-            st = _fly_jit(learner, fl.meas, fl.info)
-            params, opt_state = st.params, st.opt_state
-            sums += [float(st.loss_sum), float(st.grad_norm_sum), int(st.n_updates)]
-            if progress is not None:
-                progress(f"{context}: episode {episode + 1}", episode * len(flights) + j + 1,
-                         total)
-        n = int(sums[2])
-        mean = sums[0] / max(n, 1)
-        if n == 0 or not np.isfinite(mean):
-            raise RuntimeError(f"training {context} from logs: episode {episode + 1} took no "
-                               f"valid step (mean loss {mean}); check that the logs' reference "
-                               "force is finite where their packets are valid")
-        curve.append({"episode": episode + 1, "mean_loss": float(mean),
-                      "mean_grad_norm": float(sums[1] / n), "updates": n,
-                      "wall_s": time.perf_counter() - t0})
-        if len(curve) >= max(2, cfg.min_episodes):
-            prev = curve[-2]["mean_loss"]
-            if abs(mean - prev) <= cfg.tol * abs(prev):
-                done = eqx.combine(params, static)
-                break
-    net = done if done is not None else eqx.combine(params, static)
-    wall = time.perf_counter() - t_start
-    meta = log_model_meta(cfg, context, curve, done is not None, wall, flights, vehicle)
-    return TrainResult(net, curve, done is not None, wall, meta)
-
-
-def log_model_meta(cfg: TrainConfig, context: str, curve, converged: bool, wall: float,
-                   flights: Sequence[LogFlight], vehicle: VehicleParams) -> dict:
-    """The model file's metadata (the same keys as a simulator-trained model, plus the logs)."""
-    return {"kind": "neuromhe" if cfg.net == "weightnet" else "fixed",
-            "context": context, "context_index": -1,
-            "net": net_spec(cfg.net), "weightmap": {"horizon": cfg.horizon},
-            "mhe": {"horizon": cfg.horizon, "dt": 1.0 / ESTIMATOR_RATE_HZ},
-            "vehicle": {"mass": float(vehicle.mass),
-                        "inertia": np.asarray(vehicle.inertia).tolist()},
-            "training": {"source": "logs", "config": cfg.as_dict(), "curve": curve,
-                         "converged": converged, "wall_s": wall,
-                         "logs": [{"name": f.name, "frames": f.n_frames, "sha256": f.digest}
-                                  for f in flights]},
-            "versions": {"jax": jax.__version__, "equinox": eqx.__version__,
-                         "optax": optax.__version__}}
+    cfg = cfg or default_log_config()
+    source = LogTraining(flights, context, cfg, vehicle)
+    (result,) = train(source, cfg, checkpoint_dir=checkpoint_dir, resume=resume,
+                      progress=progress)
+    return result
 
 
 def default_log_config(episodes: int = 20, net: str = "weightnet", lr: float = 1e-4

@@ -1,0 +1,123 @@
+"""Training contexts' NeuroMHE models in the simulator (the source of `cnmhe.learning.train`).
+
+A sample of an episode flies every context's straight training line once in closed loop, with
+the disturbance-aware controller fed by the learning NeuroMHE; the flights of all contexts are
+one vmapped batch, each with its own network and optimiser state. An episode is `samples` such
+flights (the paper's five). The episode loop, the stop, the checkpoints and the model files are
+the trainer's.
+
+Seeds: training sample s of context c uses seed TRAIN_SEED_BASE + 100 c + s; evaluation flights
+use seeds from EVAL_SEED_BASE on, so training never sees an evaluation flight.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import cast
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from cnmhe.estimation import MHEConfig
+from cnmhe.learning import LearnState, TrainConfig, TrainResult, learner, train
+from cnmhe.sim import (
+    LoopConfig,
+    sim_keys,
+    simulate,
+    stack_estimators,
+    stack_scenarios,
+    training_scenario,
+)
+from cnmhe.world import Context, context_by_name
+
+TRAIN_SEED_BASE = 0
+EVAL_SEED_BASE = 10_000
+TRAIN_FRAMES = 600  # 12 s: the 11 s training line and its hold, a whole number of chunks
+CHUNK = 300
+
+
+def train_seed(context_index: int, sample: int) -> int:
+    """The seed of training flight `sample` of the context with index `context_index`."""
+    return TRAIN_SEED_BASE + 100 * context_index + sample
+
+
+class SimTraining:
+    """The simulator as a `TrainingSource`: sample s is one batched training flight per context.
+
+    Args:
+        contexts: the contexts, one model each (no repeats).
+        cfg: the TrainConfig (samples, horizon and loss are used here).
+    """
+
+    label = ""
+    no_update_hint = "check the loss and the MHE"
+    data = None
+
+    def __init__(self, contexts: list[Context], cfg: TrainConfig):
+        self.contexts = list(contexts)
+        self.cfg = cfg
+        self.names = tuple(c.name for c in self.contexts)
+        self.mhe = MHEConfig(horizon=cfg.horizon)
+        self.n_samples = cfg.samples
+        self.loop = LoopConfig.default(disturbance_aware=True)
+        self.loss = cfg.loss.as_loss()
+        self.scenario = stack_scenarios([training_scenario(c.name, n_frames=TRAIN_FRAMES)
+                                         for c in self.contexts])
+
+    def run(self, sample: int, nets: list, opt_states: list
+            ) -> tuple[list, list, np.ndarray]:
+        delay = int(self.loop.downlink.latency_frames)
+        est = stack_estimators([learner(self.cfg, self.mhe, self.loss, n, o, delay)
+                                for n, o in zip(nets, opt_states, strict=True)])
+        keys = sim_keys([train_seed(c.index, sample) for c in self.contexts])
+        out = simulate(self.loop, est, self.scenario, keys, batched=True,
+                       per_flight_estimator=True, chunk_frames=CHUNK, return_carry=True)
+        st = cast(LearnState, out[1].est)  # (records, final carry): the learner's state
+        nets, opt_states = [], []
+        for i in range(len(self.contexts)):
+            take = lambda x, i=i: x[i]
+            nets.append(eqx.combine(jax.tree.map(take, st.params), est.static_net))
+            opt_states.append(jax.tree.map(take, st.opt_state))
+        sums = np.stack([np.asarray(st.loss_sum), np.asarray(st.grad_norm_sum),
+                         np.asarray(st.n_updates)], 1)
+        return nets, opt_states, sums
+
+    def meta(self, i: int) -> dict:
+        c = self.contexts[i]
+        return {"context_index": c.index,
+                "training": {"seeds": [train_seed(c.index, s) for s in range(self.n_samples)]}}
+
+
+def train_contexts(contexts: list[str], cfg: TrainConfig | None = None, *,
+                   checkpoint_dir: str | Path | None = None, resume: bool = False,
+                   progress: Callable[[str, int, int], None] | None = None
+                   ) -> dict[str, TrainResult]:
+    """Train one model per context, all contexts at once (one batched flight per sample).
+
+    Every context has its own network and optimiser state. A context whose mean loss has
+    converged keeps the network of that episode (later episodes still fly it, so the batch keeps
+    its shape, but their result is not used).
+
+    Args:
+        contexts: context names (see `cnmhe contexts`).
+        cfg: TrainConfig (default `TrainConfig()`).
+        checkpoint_dir: folder for per-episode checkpoints (one model file and one optimiser
+            state per context, plus progress.json); `resume=True` continues from them.
+        progress: called as progress(message, done, total) after each batched flight.
+    Returns:
+        context name -> TrainResult.
+    """
+    cfg = cfg or TrainConfig()
+    ctxs = [context_by_name(c) for c in contexts]
+    if len({c.name for c in ctxs}) != len(ctxs):
+        raise ValueError(f"train_contexts: contexts repeat in {contexts}")
+    results = train(SimTraining(ctxs, cfg), cfg, checkpoint_dir=checkpoint_dir, resume=resume,
+                    progress=progress)
+    return {c.name: r for c, r in zip(ctxs, results, strict=True)}
+
+
+def train_context(context: str, cfg: TrainConfig | None = None, **kw) -> TrainResult:
+    """Train one context's model (see `train_contexts`)."""
+    return train_contexts([context], cfg, **kw)[context_by_name(context).name]

@@ -1,0 +1,244 @@
+"""The trainer of NeuroMHE models (the paper's Algorithm 1, inner loop), whatever the data.
+
+An episode runs every "sample" of a `TrainingSource` once, in order: a batched closed-loop flight
+per sample in the simulator (`cnmhe.experiments`), one open-loop pass over a flight log per
+sample on logs (`cnmhe.logs`). Inside a sample the learning NeuroMHE takes one Adam step per
+frame (`LearningNeuroMHE`); the networks and the Adam states carry from sample to sample and from
+episode to episode (one optimiser for the whole run). Several models may train together (one per
+context): each has its own network, optimiser state, curve and stop.
+
+A model stops when its episode's mean loss changes by less than `tol` relative to the previous
+episode (the paper's 1e-3) after at least `min_episodes`, or at `max_episodes`; it keeps the
+network of the episode it converged in (the source still runs it, so a batch keeps its shape).
+An episode without a valid update, or with a non-finite mean loss, stops the run with an error.
+After every episode a checkpoint is written atomically (`_checkpoint.py`), so an interrupted run
+resumes with `resume=True`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import equinox as eqx
+import jax
+import numpy as np
+import optax
+
+from cnmhe.estimation import MHEConfig, WeightMap
+from cnmhe.learning._artifact import save_model
+from cnmhe.learning._checkpoint import Progress, latest_checkpoint, load_checkpoint, save_checkpoint
+from cnmhe.learning._loss import LossConfig, WindowLoss
+from cnmhe.learning._nets import build_net, net_spec
+from cnmhe.learning._online import LearningNeuroMHE
+from cnmhe.learning._optim import ClippedAdam
+
+ProgressFn = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of a training run (the paper's values where it gives them).
+
+    The loss defaults to "supervised", as the command line's `--loss` does.
+    """
+
+    lr: float = 1e-4  # paper: Adam, learning rate 1e-4
+    tol: float = 1e-3  # paper: stop when the mean loss changes by less than 1e-3 (relative)
+    max_episodes: int = 20  # the reference code's cap
+    min_episodes: int = 2
+    samples: int = 5  # paper: five training flights per context
+    clip_norm: float = 1.0
+    loss: LossConfig = field(default_factory=LossConfig)
+    net: str = "weightnet"  # "weightnet" (NeuroMHE) or "fixed" (state-independent theta)
+    init_seed: int = 0
+    horizon: int = 10
+
+    def __post_init__(self):
+        if isinstance(self.max_episodes, int) and self.min_episodes > self.max_episodes >= 1:
+            # the floor of the stopping test, not a demand: a cap below it simply wins
+            object.__setattr__(self, "min_episodes", self.max_episodes)
+        checks = {"lr": self.lr > 0, "tol": self.tol >= 0, "max_episodes": self.max_episodes >= 1,
+                  "min_episodes": 1 <= self.min_episodes <= self.max_episodes,
+                  "samples": self.samples >= 1, "clip_norm": self.clip_norm > 0,
+                  "horizon": self.horizon >= 1}
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"TrainConfig.{name} = {getattr(self, name)!r} is out of range")
+        if self.net not in ("weightnet", "fixed"):
+            raise ValueError(f"TrainConfig.net = {self.net!r}; allowed: weightnet, fixed")
+
+    @property
+    def optimiser(self) -> ClippedAdam:
+        """Gradient clipping at clip_norm, then Adam at lr."""
+        return ClippedAdam(self.lr, self.clip_norm)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["loss"] = asdict(self.loss)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        """The inverse of `as_dict` (a manifest's or a job's recorded configuration)."""
+        return cls(**{**d, "loss": LossConfig(**d["loss"])})
+
+
+@dataclass
+class TrainResult:
+    """One trained model: its network, curve (one dict per episode: mean_loss, mean_grad_norm,
+    updates, wall_s), whether it converged, the run's wall time (s) and its model-file meta."""
+
+    net: object
+    curve: list
+    converged: bool
+    wall_s: float
+    meta: dict
+
+
+class TrainingSource(Protocol):
+    """What differs between the simulator and flight logs, behind one call per sample.
+
+    Attributes:
+        names: one per model trained (the contexts); checkpoint files are named by them.
+        mhe: the MHE configuration the models learn in (its dt and horizon go into the files).
+        n_samples: samples per episode (training flights, or logs).
+        label: prefix of the progress messages ("" or "CONTEXT: ").
+        no_update_hint: what to check when an episode takes no valid update.
+        data: what the run trains on, recorded in checkpoints and compared on resume (or None).
+    """
+
+    @property
+    def names(self) -> tuple[str, ...]: ...
+    @property
+    def mhe(self) -> MHEConfig: ...
+    @property
+    def n_samples(self) -> int: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def no_update_hint(self) -> str: ...
+    @property
+    def data(self) -> dict | None: ...
+
+    def run(self, sample: int, nets: list, opt_states: list
+            ) -> tuple[list, list, np.ndarray]:
+        """Learn from sample `sample`, starting at `nets` and `opt_states` (one per model).
+
+        Returns the nets and optimiser states after it and sums (n_models, 3): the sum of the
+        losses, the sum of the gradient norms and the number of updates taken."""
+        ...
+
+    def meta(self, i: int) -> dict:
+        """The source's keys of model i's file (top level; "training" merges into its block)."""
+        ...
+
+
+def learner(cfg: TrainConfig, mhe: MHEConfig, loss: WindowLoss, net, opt_state,
+            delay: int) -> LearningNeuroMHE:
+    """The learning NeuroMHE of `cfg` that starts at `net` and `opt_state`.
+
+    `delay`: frames between the truth the loop sees and the newest packet (1 in the simulated
+    loop's downlink, 0 on a log whose reference row k belongs to its packet k)."""
+    params, static = eqx.partition(net, eqx.is_array)
+    return LearningNeuroMHE(mhe, WeightMap(horizon=cfg.horizon), params, static, opt_state,
+                            cfg.optimiser, loss, delay=delay)
+
+
+def model_meta(cfg: TrainConfig, mhe: MHEConfig, name: str, curve: list, converged: bool,
+               wall: float | None = None, extra: dict | None = None) -> dict:
+    """A trained model's metadata (see learning/_artifact.py): the network, the MHE it learned
+    in (horizon and dt of `mhe`), the training configuration and curve, the library versions,
+    and the source's `extra` keys ("training" merges into the training block)."""
+    extra = dict(extra or {})
+    training = {"config": cfg.as_dict(), "curve": curve, "converged": converged,
+                "wall_s": wall, **extra.pop("training", {})}
+    return {"kind": "neuromhe" if cfg.net == "weightnet" else "fixed", "context": name,
+            "net": net_spec(cfg.net), "weightmap": {"horizon": cfg.horizon},
+            "mhe": {"horizon": mhe.horizon, "dt": mhe.dt}, **extra, "training": training,
+            "versions": {"jax": jax.__version__, "equinox": eqx.__version__,
+                         "optax": optax.__version__}}
+
+
+def _start(source: TrainingSource, cfg: TrainConfig, ckdir: Path | None, resume: bool
+           ) -> Progress:
+    wm = WeightMap(horizon=cfg.horizon)
+    nets = [build_net(cfg.net, jax.random.key(cfg.init_seed), wm, source.mhe.dt)
+            for _ in source.names]
+    opt_states = [cfg.optimiser.init(eqx.filter(n, eqx.is_array)) for n in nets]
+    if resume and ckdir is not None and latest_checkpoint(ckdir) is not None:
+        skeleton = lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm, source.mhe.dt)
+        return load_checkpoint(ckdir, source.names, cfg.as_dict(), skeleton, opt_states,
+                               source.data)
+    return Progress(0, nets, opt_states, [[] for _ in nets], [None] * len(nets))
+
+
+def train(source: TrainingSource, cfg: TrainConfig, *, checkpoint_dir: str | Path | None = None,
+          resume: bool = False, progress: ProgressFn | None = None) -> list[TrainResult]:
+    """Train one model per `source.names` until each converges or the episode cap.
+
+    Args:
+        source: the data (see `TrainingSource`). cfg: the TrainConfig.
+        checkpoint_dir: folder of the per-episode checkpoints; `resume=True` continues from its
+            newest one (the episode cap alone may differ).
+        progress: called as progress(message, done, total) after each sample.
+    Returns:
+        one TrainResult per name, in order.
+    """
+    if source.mhe.horizon != cfg.horizon:
+        raise ValueError(f"the source's MHE has horizon {source.mhe.horizon}, the TrainConfig "
+                         f"{cfg.horizon}")
+    names = list(source.names)
+    ckdir = Path(checkpoint_dir) if checkpoint_dir else None
+    t_start = time.perf_counter()
+    st = _start(source, cfg, ckdir, resume)
+    nets, opt_states, curves, done = list(st.nets), list(st.opt_states), st.curves, list(st.done)
+    meta_of = lambda i, net, converged, wall=None: model_meta(
+        cfg, source.mhe, names[i], curves[i], converged, wall, source.meta(i))
+    total = cfg.max_episodes * source.n_samples
+    for episode in range(st.episodes, cfg.max_episodes):
+        if all(d is not None for d in done):
+            break
+        t0 = time.perf_counter()
+        sums = np.zeros((len(names), 3))  # loss, grad norm, updates
+        for s in range(source.n_samples):
+            nets, opt_states, got = source.run(s, nets, opt_states)
+            sums += got
+            if progress is not None:
+                progress(f"{source.label}episode {episode + 1}",
+                         episode * source.n_samples + s + 1, total)
+        wall = time.perf_counter() - t0
+        for i, name in enumerate(names):
+            if done[i] is not None:
+                continue
+            n = int(sums[i, 2])
+            mean = sums[i, 0] / max(n, 1)
+            if n == 0 or not np.isfinite(mean):
+                raise RuntimeError(f"training {name}: episode {episode + 1} produced no valid "
+                                   f"update (mean loss {mean}); {source.no_update_hint}")
+            curves[i].append({"episode": episode + 1, "mean_loss": float(mean),
+                              "mean_grad_norm": float(sums[i, 1] / n), "updates": n,
+                              "wall_s": wall})
+            if len(curves[i]) >= max(2, cfg.min_episodes):
+                prev = curves[i][-2]["mean_loss"]
+                if abs(mean - prev) <= cfg.tol * abs(prev):
+                    done[i] = nets[i]
+        st = Progress(episode + 1, nets, opt_states, curves, done)
+        if ckdir is not None:
+            save_checkpoint(ckdir, names, cfg.as_dict(), st, meta_of, source.data)
+    wall = time.perf_counter() - t_start
+    out = []
+    for i in range(len(names)):
+        converged = done[i] is not None
+        net = done[i] if converged else nets[i]
+        out.append(TrainResult(net, curves[i], converged, wall, meta_of(i, net, converged, wall)))
+    return out
+
+
+def save_trained(path: str | Path, result: TrainResult) -> Path:
+    """Write the trained model file (see learning/_artifact.py)."""
+    return save_model(path, result.net, result.meta)
+
