@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from jaxtyping import Float
+from jaxtyping import Float, Int
 
 from cnmhe.contextual._selection import SelectionConfig, select_contexts
 from cnmhe.contextual._space import ContextSpace, pairwise_distances
@@ -35,7 +35,8 @@ def coverage_loss(V: Float[np.ndarray, "m n"], subset: Sequence[int]) -> float:
     return float(V[subset].min(axis=0).mean())
 
 
-def budget_trace(V: Float[np.ndarray, "m n"], order: Sequence[int]) -> Float[np.ndarray, " k"]:
+def budget_trace(V: Float[np.ndarray, "m n"], order: Sequence[int] | Int[np.ndarray, " k"]
+                 ) -> Float[np.ndarray, " k"]:
     """Coverage loss of the first k picks of `order`, for k = 1..len(order)."""
     V = _table(V)
     return np.minimum.accumulate(V[list(order)], axis=0).mean(axis=1)
@@ -49,12 +50,12 @@ def random_order(n: int, seed: int) -> tuple[int, ...]:
 def _greedy(cost: np.ndarray, budget: int | None, start: Sequence[int]) -> tuple[int, ...]:
     """Greedy minimisation of mean_c' min_{i in S} cost[i, c'] (ties: lowest index)."""
     m = cost.shape[0]
-    budget = m if budget is None else budget
-    if not 1 <= budget <= m:
-        raise ValueError(f"budget must be in 1..{m}, got {budget}")
+    k = m if budget is None else budget
+    if not 1 <= k <= m:
+        raise ValueError(f"budget must be in 1..{m}, got {k}")
     order = [int(i) for i in start]
     best = cost[order].min(axis=0) if order else np.full(cost.shape[1], np.inf)
-    while len(order) < budget:
+    while len(order) < k:
         value = np.minimum(best[None, :], cost).mean(axis=1)
         value[order] = np.inf
         pick = int(np.argmin(value))

@@ -99,7 +99,9 @@ def gp_predict(x_train: Float[np.ndarray, "k d"], y_train: Float[np.ndarray, " k
     mean, scale = target_standardisation(y_train, config)
     kernel = (ConstantKernel(1.0, constant_value_bounds="fixed")
               * RBF(config.length_scale, length_scale_bounds="fixed"))
-    gp = GaussianProcessRegressor(kernel=kernel, alpha=config.noise_var, optimizer=None,
+    # optimizer=None keeps the kernel fixed (documented; sklearn's annotation says str only)
+    gp = GaussianProcessRegressor(kernel=kernel, alpha=config.noise_var,
+                                  optimizer=None,  # pyright: ignore[reportArgumentType]
                                   normalize_y=False)
     gp.fit(x_train, (y_train - mean) / scale)
     mu_std, sigma_std = gp.predict(x_query, return_std=True)

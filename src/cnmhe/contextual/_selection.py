@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 
@@ -120,7 +120,8 @@ class SelectionConfig:
         if selector == "transfer":
             return cls(beta=beta, sense=sense, transfer=TransferConfig(),
                        first=first or "prior")
-        return cls(beta=beta, alpha_mode=selector, sense=sense, first=first or "centre")
+        mode = cast(AlphaMode, selector)  # "paper" or "fitted": checked above
+        return cls(beta=beta, alpha_mode=mode, sense=sense, first=first or "centre")
 
     @classmethod
     def from_manifest(cls, recorded: dict | None) -> SelectionConfig:

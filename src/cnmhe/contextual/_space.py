@@ -22,6 +22,8 @@ import numpy as np
 from jaxtyping import Float
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from cnmhe.world import CONTEXTS
+
 Embedding = Literal["wind3d", "paper2d"]
 EMBEDDINGS: tuple[str, ...] = ("wind3d", "paper2d")
 
@@ -155,7 +157,7 @@ class ContextSpace:
             if not (np.isfinite(b_lo) and np.isfinite(b_hi) and b_lo < b_hi):
                 raise ValueError(f"bounds.{dim} = ({b_lo}, {b_hi}) must be finite with lo < hi")
             tol = 1e-9 * (b_hi - b_lo)  # round-off (e.g. a rotated wind vector) is not "outside"
-            outside = [names[i] for i in np.flatnonzero((features[:, j] < b_lo - tol)
+            outside = [names[int(i)] for i in np.flatnonzero((features[:, j] < b_lo - tol)
                                                         | (features[:, j] > b_hi + tol))]
             if outside:
                 raise ValueError(f"bounds.{dim} = ({b_lo:g}, {b_hi:g}): contexts {outside} lie "
@@ -219,8 +221,6 @@ class ContextSpace:
         if embedding not in EMBEDDINGS:
             raise ValueError(f"embedding must be one of {EMBEDDINGS}, got {embedding!r}")
         if contexts is None:
-            from cnmhe.world import CONTEXTS  # lazy: the space must not need the world to import
-
             contexts = CONTEXTS
         contexts = list(contexts)
         for ctx in contexts:

@@ -29,9 +29,16 @@ from cnmhe.contextual._recognizer import (
     rec_step,
     window_force,
 )
-from cnmhe.estimation._mhe import MHEConfig, MHEState, measured_features, mhe_init, mhe_step
-from cnmhe.estimation._mhe_model import IDF, IDT
-from cnmhe.estimation._weights import WeightMap
+from cnmhe.estimation import (
+    IDF,
+    IDT,
+    MHEConfig,
+    MHEState,
+    WeightMap,
+    measured_features,
+    mhe_init,
+    mhe_step,
+)
 
 MODES = ("recognise", "map", "oracle", "single")
 SOURCES = ("estimate", "window")  # the force the recogniser reads (see _recognizer.py)

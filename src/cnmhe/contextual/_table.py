@@ -16,6 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
 
 from cnmhe.io import atomic_write_bytes
 
@@ -210,10 +213,6 @@ def plot_table(table: PerformanceTable, path: str | os.PathLike) -> Path:
 
     Uses matplotlib's object API on an Agg canvas: no pyplot state, no display needed.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Rectangle
-
     path = Path(path)
     m, n = table.values.shape
     fig = Figure(figsize=(1.0 + 0.75 * n, 1.2 + 0.45 * m), layout="constrained")

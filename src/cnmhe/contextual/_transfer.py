@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Literal, NamedTuple, overload
 
 import numpy as np
 from jaxtyping import Float
@@ -153,7 +153,13 @@ def _geometry(x, z, x2, z2) -> tuple[np.ndarray, ...]:
     return _sq(x, x2).sum(-1), _sq(z, z2).sum(-1), _sq(z - x, z2 - x2), dd
 
 
-def _cov(log_theta: np.ndarray, geometry, grad: bool = False):
+@overload
+def _cov(log_theta: np.ndarray, geometry, grad: Literal[False] = False) -> np.ndarray: ...
+@overload
+def _cov(log_theta: np.ndarray, geometry, grad: Literal[True]
+         ) -> tuple[np.ndarray, list[np.ndarray]]: ...
+def _cov(log_theta: np.ndarray, geometry, grad: bool = False
+         ) -> np.ndarray | tuple[np.ndarray, list[np.ndarray]]:
     """Covariance between two sets of pairs (from their `_geometry`) without the noise; with
     grad also the list of its derivatives by each log hyper-parameter except the noise's."""
     da, db, dg, dd = geometry
@@ -254,12 +260,9 @@ def _fit(rows, trained, embedding, config: TransferConfig, start) -> TransferFit
         starts.append(np.clip(start, [b[0] for b in bounds], [b[1] for b in bounds]))
     rng = np.random.default_rng(0)
     starts += [mu0 + 0.5 * sd0 * rng.standard_normal(mu0.size) for _ in range(config.restarts)]
-    best = None
-    for s0 in starts:
-        res = minimize(_nll, s0, args=(geo, y, H, mu0, sd0), jac=True, method="L-BFGS-B",
-                       bounds=bounds, options={"maxiter": 200})
-        if best is None or res.fun < best.fun:
-            best = res
+    fits = [minimize(_nll, s0, args=(geo, y, H, mu0, sd0), jac=True, method="L-BFGS-B",
+                     bounds=bounds, options={"maxiter": 200}) for s0 in starts]
+    best = min(fits, key=lambda res: res.fun)  # the first of the lowest, as a loop with <
     th = np.asarray(best.x, float)
     K = _cov(th, geo) + (math.exp(2 * th[-1]) + 1e-8) * np.eye(len(y))
     c = cho_factor(K, lower=True)

@@ -13,9 +13,12 @@ import os
 from pathlib import Path
 
 import numpy as np
+from matplotlib.patches import Rectangle
 
 from cnmhe.report._figures import new_figure, save_figure
 from cnmhe.report._flight_plots import short_name
+from cnmhe.trajectories import figure8, hover, square
+from cnmhe.world import CONTEXTS, ENVIRONMENTS, mean_wind
 
 FLIGHT_HEIGHT = 0.5  # m above the floor, the trajectories' default `height`
 _GRID = 61  # heat-map points per axis
@@ -30,8 +33,6 @@ def _fan_colors(field) -> list[str]:
 
 def _paths(lo, hi):
     """(hover corner starts (4, 3), square path (T, 3), figure-8 path (T, 3)), m."""
-    from cnmhe.trajectories import figure8, hover, square
-
     corners = np.stack([hover(c, lo, hi, height=FLIGHT_HEIGHT).start for c in range(4)])
     out = []
     for traj in (square(lo, hi, height=FLIGHT_HEIGHT), figure8(lo, hi, height=FLIGHT_HEIGHT)):
@@ -41,8 +42,6 @@ def _paths(lo, hi):
 
 def _speed_map(field, lo, hi, z):
     """Mean wind speed (m/s) on a _GRID x _GRID grid at height z, and the imshow extent."""
-    from cnmhe.world import mean_wind
-
     xs = np.linspace(lo[0] - _MARGIN, hi[0] + _MARGIN, _GRID)
     ys = np.linspace(lo[1] - _MARGIN, hi[1] + _MARGIN, _GRID)
     X, Y = np.meshgrid(xs, ys)
@@ -100,8 +99,6 @@ def _top_view(ax, env, contexts, vmax):
 
 
 def _rectangle(lo, hi):
-    from matplotlib.patches import Rectangle
-
     return Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, ec="k", lw=1.2)
 
 
@@ -147,8 +144,6 @@ def plot_environments(path: str | os.PathLike, environments=None, contexts=None)
         environments: sequence of cnmhe.world.Environment (default: the paper's three).
         contexts: the context list their quadrant_contexts index (default cnmhe.world.CONTEXTS).
     """
-    from cnmhe.world import CONTEXTS, ENVIRONMENTS
-
     envs = tuple(ENVIRONMENTS if environments is None else environments)
     contexts = CONTEXTS if contexts is None else contexts
     if not envs:
@@ -157,15 +152,15 @@ def plot_environments(path: str | os.PathLike, environments=None, contexts=None)
                                        np.asarray(e.bounds_hi, float),
                                        e.bounds_lo[2] + FLIGHT_HEIGHT)[0])) for e in envs)
     fig = new_figure((4.6 * len(envs), 9.0))
-    image = None
+    images = []
     for k, env in enumerate(envs):
-        image = _top_view(fig.add_subplot(2, len(envs), k + 1), env, contexts, vmax)
+        images.append(_top_view(fig.add_subplot(2, len(envs), k + 1), env, contexts, vmax))
         _view_3d(fig.add_subplot(2, len(envs), len(envs) + k + 1, projection="3d"), env,
                  contexts)
     axes = fig.axes
     handles, names = axes[0].get_legend_handles_labels()
     fig.legend(handles, names, loc="outside lower center", ncols=len(names), fontsize=8)
-    fig.colorbar(image, ax=[a for a in axes if a.name != "3d"], shrink=0.8,
+    fig.colorbar(images[-1], ax=[a for a in axes if a.name != "3d"], shrink=0.8,
                  label="mean wind speed at flight height [m/s]")
     fig.suptitle("Test environments (red arrow: strong fan, blue: weak fan)", fontsize=10)
     return save_figure(fig, path)

@@ -9,11 +9,13 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+import pyarrow.parquet as pq
 
 from cnmhe.report._figures import write_atomically
 from cnmhe.report._flight_plots import plot_ape_over_time, plot_path_3d
 from cnmhe.report._results import EvalResults
 from cnmhe.report._table1 import ENV_WORDS, TRAJ_WORDS
+from cnmhe.world import CONTEXTS, ENVIRONMENTS
 
 _AXES = {("x", "y", "z"), ("w", "x", "y", "z")}
 
@@ -21,8 +23,6 @@ _AXES = {("x", "y", "z"), ("w", "x", "y", "z")}
 def read_record(path: str | os.PathLike):
     """A FlightRecord written as Parquet (one row per 50 Hz frame, columns like p_w_x, q_wb_w)
     read back as a named tuple of read-only NumPy arrays: (T,) or (T, 3) / (T, 4) fields."""
-    import pyarrow.parquet as pq
-
     table = pq.read_table(path)
     fields: dict[str, np.ndarray] = {}  # in column order: a vector where its first axis was
     grouped: dict[str, dict[str, np.ndarray]] = {}
@@ -30,7 +30,7 @@ def read_record(path: str | os.PathLike):
         base, _, ax = name.rpartition("_")
         if base and ax in ("w", "x", "y", "z"):
             if base not in grouped:
-                fields[base] = None
+                fields[base] = np.empty(0)  # a placeholder that keeps the column order
             grouped.setdefault(base, {})[ax] = table.column(name).to_numpy()
         else:
             fields[name] = table.column(name).to_numpy()
@@ -66,7 +66,7 @@ def load_records(results: EvalResults, root: str | os.PathLike, seed: int | None
     out: dict[tuple[int, str], dict] = {}
     for r in sorted(with_records, key=lambda r: (r.env, r.trajectory,
                                                  results.methods.index(r.method))):
-        if r.seed == seed:
+        if r.seed == seed and r.record:  # (every row here has a record)
             out.setdefault((r.env, r.trajectory), {})[r.method] = read_record(
                 Path(root) / r.record)
     return out
@@ -94,8 +94,6 @@ def plot_flight_figures(records: Mapping[tuple[int, str], Mapping[str, object]],
     Returns:
         the paths written, in the order of `records`.
     """
-    from cnmhe.world import CONTEXTS, ENVIRONMENTS
-
     envs = {e.index: e for e in (ENVIRONMENTS if environments is None else environments)}
     contexts = CONTEXTS if contexts is None else contexts
     labels = dict(labels or {})

@@ -11,18 +11,15 @@ import numpy as np
 
 from cnmhe.report._figures import new_figure, save_figure
 from cnmhe.report._flight_plots import short_name
+from cnmhe.world import CONTEXT_NAMES, context_by_name
 
 
 def context_labels(names) -> list[str]:
     """Short tick labels: the world's contexts as 'LCW-high' etc., other names unchanged."""
-    from cnmhe.world import CONTEXT_NAMES, context_by_name
-
     return [short_name(context_by_name(s)) if s in CONTEXT_NAMES else str(s) for s in names]
 
 
 def _default_names(n: int) -> list[str]:
-    from cnmhe.world import CONTEXT_NAMES
-
     return list(CONTEXT_NAMES) if n == len(CONTEXT_NAMES) else [f"c{i}" for i in range(n)]
 
 

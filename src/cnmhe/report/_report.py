@@ -13,6 +13,7 @@ import math
 import os
 from pathlib import Path
 
+from cnmhe.contextual import plot_table
 from cnmhe.io import atomic_write_text
 from cnmhe.report._aggregate import INTERVAL_WORDS, MAX_APE_CASES, TABLE1_COLUMNS
 from cnmhe.report._claims import Claim, assess_claims
@@ -27,6 +28,7 @@ from cnmhe.report._paper import (
     paper_headline,
 )
 from cnmhe.report._render import (
+    Block,
     Bullets,
     Code,
     Heading,
@@ -90,8 +92,6 @@ def _make_figures(out_dir: Path, results, selection, table, study, records) -> l
                             f"GP context selection, K = {len(selection.order)}: posterior mu ± "
                             "sigma and acquisition (Eq. 7) at each step, the pick in red."))
     if table is not None:
-        from cnmhe.contextual import plot_table
-
         plot_table(table, fig_dir / "V.png")
         images.append(Image(f"{FIGURES}/V.png",
                             f"Performance table V ({table.metric}): models x contexts, the best "
@@ -172,7 +172,7 @@ def write_report(out_dir: str | os.PathLike, results: EvalResults, *, selection=
     head_table, head_notes = _headline_table(results)
     max_table = cell_table(results, "max_ape", MAX_APE_CASES,
                            f"Ours: maximum APE, m, {INTERVAL_WORDS}.")
-    blocks = [Heading(TITLE, 1)]
+    blocks: list[Block] = [Heading(TITLE, 1)]
     if results.notes:
         blocks.append(Paragraph(results.notes))
     blocks += [Paragraph("Simulated counterpart of the paper's section \"Real-World "
