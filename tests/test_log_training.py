@@ -193,11 +193,11 @@ def bank(logset, tmp_path_factory):
 def test_select_from_logs_writes_a_bank_whose_V_a_fresh_replay_reproduces(bank, logset):
     root, res = bank
     space = log_context_space(logset)
-    assert res["picks"][0] == space.names[space.centre_index()]
-    assert len(res["picks"]) == 2 and len(set(res["picks"])) == 2
+    assert res.picks[0] == space.names[space.centre_index()]
+    assert len(res.picks) == 2 and len(set(res.picks)) == 2
     V = PerformanceTable.load(root / "V.json")
     assert V.values.shape == (2, 3) and V.context_names == LINES and V.metric == "force_rmse_n"
-    for i, p in enumerate(res["picks"]):
+    for i, p in enumerate(res.picks):
         row, _ = rmse_by_context(logset, model_estimator(root / "models" / f"{p}.cnmhe",
                                                          logset.vehicle)[1])
         assert np.allclose(V.values[i], row, rtol=1e-12)
@@ -208,15 +208,15 @@ def test_select_from_logs_writes_a_bank_whose_V_a_fresh_replay_reproduces(bank, 
     assert man["split"]["headwind_low"]["validation"] == ["line_headwind_low_s1"]
     assert (root / "V.png").is_file()
     # every trained model beats the hand-tuned MHE on its own context's held-out log
-    base = res["baselines"]["mhe"]
-    for i, p in enumerate(res["picks"]):
+    base = res.baselines["mhe"]
+    for i, p in enumerate(res.picks):
         assert V.values[i, LINES.index(p)] < base[LINES.index(p)]
 
 
 def test_bank_estimator_uses_the_best_pick_per_context_and_starts_calm(bank, logset):
     root, res = bank
     name, est = bank_estimator_from_folder(root, logset.vehicle)
-    V = np.asarray(res["table"].values)
+    V = np.asarray(res.table.values)
     assert name == "bank-K2" and est.context_names == LINES
     assert np.array_equal(np.asarray(est.best_model), np.argmin(V, axis=0))
     protos = np.asarray(est.rec.prototypes)
@@ -241,7 +241,7 @@ def test_cli_replay_with_the_bank_writes_the_chosen_context(bank, log_dir, tmp_p
     assert len(list(out.glob("force_*.png"))) == 1 and (out / "rmse.png").is_file()
     # a log a bank model was trained on is flagged as in-sample, a held-out one is not
     for f in summary["flights"]:
-        trained = f["context"] in res["picks"] and f["name"].endswith("_s0")
+        trained = f["context"] in res.picks and f["name"].endswith("_s0")
         assert f["trained_on_by"] == (["bank-K2"] if trained else [])
     assert any(f["trained_on_by"] for f in summary["flights"])
     assert "in-sample" in " ".join(r.output.split())

@@ -31,21 +31,24 @@ from cnmhe.logs._replay import (
 )
 from cnmhe.logs._replay_logs import force_rmse, read_logs, replay_logs
 from cnmhe.logs._train import (
+    LogFlight,
+    LogTraining,
     check_log_folder,
     default_log_config,
     log_digest,
+    log_loss,
     log_train_config,
     train_from_logs,
     training_flights,
 )
 
 __all__ = [
-    "ESTIMATOR_RATE_HZ", "LogBankResult", "LogSet", "LogSource", "PacketRecorder", "PreparedLog",
-    "ReplayWarning",
+    "ESTIMATOR_RATE_HZ", "LogBankResult", "LogFlight", "LogSet", "LogSource", "LogTraining",
+    "PacketRecorder", "PreparedLog", "ReplayWarning",
     "bank_estimator_from_folder", "baseline_estimators", "check_log_folder", "common_vehicle",
     "default_log_config", "example_log_paths", "force_rmse", "load_log_set", "log_context_space",
-    "log_digest", "log_to_packets", "log_train_config", "model_estimator", "prepare_log",
-    "read_logs",
+    "log_digest", "log_loss", "log_to_packets", "log_train_config", "model_estimator",
+    "prepare_log", "read_logs",
     "record_to_log", "recorded_packets", "replay", "replay_batch", "replay_config",
     "replay_logs", "rmse_by_context", "select_from_logs", "train_from_logs", "train_on_logs",
     "training_digests", "training_flights", "vehicle_for_log",
