@@ -10,12 +10,16 @@ import equinox as eqx
 import jax
 import numpy as np
 
-from cnmhe.contextual import ContextSpace, PerformanceTable, SelectionConfig, select_contexts
-from cnmhe.contextual._baselines import kmedian_greedy, random_order
-from cnmhe.contextual._recognizer import RecognizerConfig, fit_prototypes, wind_estimate
-from cnmhe.contextual._switching import BankEstimator
+from cnmhe.contextual import (
+    BankEstimator,
+    PerformanceTable,
+    RecognizerConfig,
+    fit_prototypes,
+    wind_estimate,
+)
 from cnmhe.dynamics import crazyflie21
 from cnmhe.experiments._methods import Method
+from cnmhe.experiments._metrics import flight_metrics
 from cnmhe.experiments._simtrain import TRAIN_FRAMES
 from cnmhe.sim import (
     LoopConfig,
@@ -43,17 +47,16 @@ def single_estimator(net, rec: RecognizerConfig | None = None) -> BankEstimator:
 def evaluate_table(nets: list, model_names: list[str], *, contexts=None, seeds: int = 2,
                    metric: str = "rmse_ape", batch_models: int = 13, seed_base: int | None = None,
                    progress: Callable[[int, int], None] | None = None
-                   ) -> tuple[PerformanceTable, dict]:
+                   ) -> tuple[PerformanceTable | None, dict]:
     """V: every model flown (disturbance-aware, its NeuroMHE feeding the controller) on every
     context's training line, `seeds` validation seeds each; the cell is the mean metric.
 
     Returns:
         (table, extras): extras has per-flight wind estimates for fitting the recogniser and
-        "tables": metric -> PerformanceTable for rmse_ape, max_ape and force_rmse.
+        "tables": metric -> PerformanceTable for rmse_ape, max_ape and force_rmse. The table
+        is None when a model is not named after a context (baselines: extras["arrays"] only).
         `seed_base` replaces the validation seeds (e.g. EVAL_SEED_BASE for held-out tests).
     """
-    from cnmhe.experiments._metrics import flight_metrics
-
     contexts = list(contexts or [c.name for c in CONTEXTS])
     ctxs = [context_by_name(c) for c in contexts]
     loop = LoopConfig.default(disturbance_aware=True)

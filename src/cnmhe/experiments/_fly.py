@@ -11,7 +11,8 @@ import jax
 
 from cnmhe.experiments._methods import Method
 from cnmhe.experiments._metrics import flight_metrics
-from cnmhe.io._records import write_record
+from cnmhe.io import write_record
+from cnmhe.report import plot_ape_over_time, plot_path_3d
 from cnmhe.sim import LoopConfig, Scenario, latency_warning, sim_key, sim_keys, simulate
 from cnmhe.world import CONTEXTS
 
@@ -66,8 +67,6 @@ def fly_batch(method: Method, sc: Scenario, seeds, cfg: LoopConfig | None = None
 def write_flight(result: FlightResult, out: Path, meta: dict, fans=None, bounds=None,
                  title: str = "") -> dict:
     """Write metrics.json, flight.parquet, path3d.png and ape.png into `out`."""
-    from cnmhe.report import plot_ape_over_time, plot_path_3d
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     metrics = {**meta, **result.metrics}

@@ -11,8 +11,16 @@ import numpy as np
 from cnmhe._intervals import format_mean_interval, mean_interval
 from cnmhe.experiments._methods import Method
 from cnmhe.experiments._metrics import flight_metrics
-from cnmhe.sim import LoopConfig, environment_scenario, sim_keys, simulate, stack_scenarios
-from cnmhe.world import CONTEXTS
+from cnmhe.sim import (
+    LoopConfig,
+    environment_scenario,
+    n_frames_for,
+    sim_keys,
+    simulate,
+    stack_scenarios,
+)
+from cnmhe.trajectories import make_trajectory
+from cnmhe.world import CONTEXTS, environment
 
 EVAL_TRAJECTORIES = ("hover", "square", "figure8")
 N_FRAMES_EVAL = 1400  # 28 s covers every trajectory; shorter ones hold their end point
@@ -40,10 +48,6 @@ def grid_flights(envs=(1, 2, 3), trajectories=EVAL_TRAJECTORIES, seeds=(0, 1, 2)
 
 
 def _duration(traj: str, env: int) -> int:
-    from cnmhe.sim import n_frames_for
-    from cnmhe.trajectories import make_trajectory
-    from cnmhe.world import environment
-
     e = environment(env)
     return n_frames_for(make_trajectory(traj, e.bounds_lo, e.bounds_hi))
 

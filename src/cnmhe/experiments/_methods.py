@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from cnmhe.estimation._zero import ZeroEstimator
+from cnmhe.estimation import ZeroEstimator
 
 METHODS = ("base", "mhe", "neuromhe", "one", "k", "full", "random-k", "kmedian-k")
 

@@ -4,11 +4,18 @@ the test flights."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 
+from cnmhe.experiments._resolve import resolve_method
+from cnmhe.experiments._simtrain import EVAL_SEED_BASE, TRAIN_FRAMES
 from cnmhe.io import atomic_write_text
+from cnmhe.report import short_name
+from cnmhe.sim import LoopConfig, sim_keys, simulate, stack_scenarios, training_scenario
 from cnmhe.world import CONTEXTS
 
 
@@ -41,13 +48,7 @@ def switch_delays(rec, dt: float = 0.02, window_s: float = 3.0) -> list[float]:
 
 
 def plot_confusion(C: np.ndarray, path: str | Path, names=None) -> Path:
-    import matplotlib
-
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cnmhe.report import short_name
-
     names = names or [short_name(c) for c in CONTEXTS]
     frac = C / np.maximum(C.sum(1, keepdims=True), 1)
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
@@ -72,12 +73,6 @@ def plot_confusion(C: np.ndarray, path: str | Path, names=None) -> Path:
 def recognition_study(bank_dir: Path, out: Path, seeds: int = 2) -> dict:
     """Fly every context's training line (held-out seeds) with the bank's recognising method
     and write recognition.json and recognition.png."""
-    import json
-
-    from cnmhe.experiments._resolve import resolve_method
-    from cnmhe.experiments._simtrain import EVAL_SEED_BASE, TRAIN_FRAMES
-    from cnmhe.sim import LoopConfig, sim_keys, simulate, stack_scenarios, training_scenario
-
     m = resolve_method("k", bank=bank_dir)
     scs, labels, seeds_ = [], [], []
     for c in CONTEXTS:

@@ -10,6 +10,7 @@ frames done after each chunk.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Literal, overload
 
 import equinox as eqx
 import jax
@@ -17,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.runtime import shard_batch
-from cnmhe.sim._closed_loop import init_carry, run_frames
-from cnmhe.sim._loop_types import LoopConfig, Scenario
+from cnmhe.sim._closed_loop import LoopCarry, init_carry, run_frames
+from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
 
 # The simulator draws its noise from XLA's RngBitGenerator ("rbg" keys): at 500 Hz for a batch of
 # drones the threefry hash took about 40 % of the loop. Runs stay bit-for-bit reproducible for a
@@ -90,9 +91,20 @@ def _slice_refs(sc: Scenario, a: int, b: int, axis: int) -> Scenario:
     return sc._replace(**{f: cut(getattr(sc, f)) for f in _REF_FIELDS})
 
 
+@overload
 def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = False,
              chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None,
-             return_carry: bool = False, per_flight_estimator: bool = False):
+             return_carry: Literal[False] = False, per_flight_estimator: bool = False
+             ) -> FlightRecord: ...
+@overload
+def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = False,
+             chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None,
+             return_carry: Literal[True], per_flight_estimator: bool = False
+             ) -> tuple[FlightRecord, LoopCarry]: ...
+def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = False,
+             chunk_frames: int = 250, progress: Callable[[int, int], None] | None = None,
+             return_carry: bool = False, per_flight_estimator: bool = False
+             ) -> FlightRecord | tuple[FlightRecord, LoopCarry]:
     """Fly a scenario (or a batch of them) and return the record as NumPy arrays.
 
     Args:
