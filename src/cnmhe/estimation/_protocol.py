@@ -6,7 +6,12 @@ packet, never the simulator.
 
 from typing import NamedTuple, Protocol, TypeVar
 
+import numpy as np
+
 from cnmhe._types import Array, Bool, Float
+
+# A packet field: a JAX array in the loop, a NumPy array in set-up code (a log's packets, stacked).
+Packet = Array | np.ndarray
 
 S = TypeVar("S")
 
@@ -23,12 +28,12 @@ class DownlinkMeas(NamedTuple):
         valid: () False when the packet was lost: predict without it.
     """
 
-    v_w: Float[Array, "3"]
-    omega_b: Float[Array, "3"]
-    q_wb: Float[Array, "4"]
-    f: Float[Array, ""]
-    M_b: Float[Array, "3"]
-    valid: Bool[Array, ""]
+    v_w: Float[Packet, "3"]
+    omega_b: Float[Packet, "3"]
+    q_wb: Float[Packet, "4"]
+    f: Float[Packet, ""]
+    M_b: Float[Packet, "3"]
+    valid: Bool[Packet, ""]
 
 
 class DisturbanceEstimator(Protocol[S]):
@@ -59,10 +64,10 @@ class FrameInfo(NamedTuple):
         context: () int, true context index (-1 when unknown).
     """
 
-    t: Float[Array, ""]
-    p_meas: Float[Array, "3"]
-    ref_p: Float[Array, "3"]
-    ref_v: Float[Array, "3"]
-    F_true_w: Float[Array, "3"]
-    tau_true_b: Float[Array, "3"]
-    context: Array
+    t: Float[Packet, ""]
+    p_meas: Float[Packet, "3"]
+    ref_p: Float[Packet, "3"]
+    ref_v: Float[Packet, "3"]
+    F_true_w: Float[Packet, "3"]
+    tau_true_b: Float[Packet, "3"]
+    context: Packet

@@ -7,12 +7,12 @@ import re
 from importlib import resources
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from cnmhe.dynamics import VehicleParams
-from cnmhe.estimation._ekf_dist import DisturbanceEKF
-from cnmhe.estimation._mhe import MHEConfig
-from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
+from cnmhe.estimation import DisturbanceEKF, FixedWeightMHE, MHEConfig, NeuroMHE, WeightMap
+from cnmhe.learning import build_net, load_model, read_meta
 from cnmhe.logs._replay import vehicle_for_log
 
 
@@ -65,12 +65,6 @@ def model_estimator(path: str | Path, vehicle: VehicleParams, exact: bool = Fals
 
     Raises ValueError when the file is not a readable model (the loader says why).
     """
-    import jax
-
-    from cnmhe.estimation._weights import WeightMap
-    from cnmhe.learning._artifact import load_model
-    from cnmhe.learning._nets import build_net
-
     def skeleton(meta):
         horizon = int(meta.get("weightmap", {}).get("horizon", 10))
         return build_net(meta["net"]["kind"], jax.random.key(0), WeightMap(horizon=horizon))
@@ -86,8 +80,6 @@ def model_estimator(path: str | Path, vehicle: VehicleParams, exact: bool = Fals
 def training_digests(*paths: str | Path) -> set[str]:
     """The SHA-256 digests of the logs the model files were trained on (empty for models
     trained in the simulator); `replay_logs(trained_on=...)` flags those logs."""
-    from cnmhe.learning._artifact import read_meta
-
     out: set[str] = set()
     for p in paths:
         logs = read_meta(p)[0].get("training", {}).get("logs") or []

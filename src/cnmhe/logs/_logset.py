@@ -25,6 +25,7 @@ from cnmhe.dynamics import VehicleParams
 from cnmhe.logs._estimators import common_vehicle
 from cnmhe.logs._replay import PreparedLog, prepare_log, replay_batch
 from cnmhe.logs._replay_logs import _unique_names, force_rmse, read_logs
+from cnmhe.world import CONTEXT_NAMES, context_by_name
 
 _LABEL = re.compile(r"^[A-Za-z0-9_\-.]+$")
 
@@ -131,8 +132,6 @@ def log_context_space(ls: LogSet) -> ContextSpace:
         feats = [values[c] for c in ls.contexts]
         return ContextSpace.from_features(ls.contexts, feats, [f"value_{j}" for j in range(d)],
                                           description="context_value of the logs")
-    from cnmhe.world import CONTEXT_NAMES, context_by_name
-
     unknown = sorted({c for c in missing if c not in CONTEXT_NAMES})
     if unknown:
         raise ValueError(f"contexts {unknown} have no context_value and are not simulator "

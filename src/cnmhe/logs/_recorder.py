@@ -21,7 +21,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.estimation._protocol import DownlinkMeas
+from cnmhe.estimation import DisturbanceEstimator, DownlinkMeas
 from cnmhe.io import FlightLog, LogMeta
 
 
@@ -42,7 +42,7 @@ class PacketRecorder(eqx.Module):
         n_frames: rows to keep (static); packets beyond it are not recorded.
     """
 
-    inner: object
+    inner: DisturbanceEstimator
     n_frames: int = eqx.field(static=True)
 
     def __check_init__(self):
@@ -59,15 +59,16 @@ class PacketRecorder(eqx.Module):
 
     def update(self, state: RecorderState, meas: DownlinkMeas, info):
         k = state.count  # past n_frames the write is dropped (scatter mode "drop")
-        rows = DownlinkMeas(*(buf.at[k].set(jnp.asarray(x, buf.dtype), mode="drop")
+        rows = DownlinkMeas(*(jnp.asarray(buf).at[k].set(jnp.asarray(x, buf.dtype), mode="drop")
                               for buf, x in zip(state.meas, meas, strict=True)))
         p = state.p_meas.at[k].set(info.p_meas, mode="drop")
         inner, F, tau = self.inner.update(state.inner, meas, info)
         return RecorderState(inner, state.count + 1, rows, p), F, tau
 
     def tag(self, state: RecorderState):
-        if hasattr(self.inner, "tag"):
-            return self.inner.tag(state.inner)
+        tag = getattr(self.inner, "tag", None)  # optional in the protocol
+        if tag is not None:
+            return tag(state.inner)
         return jnp.asarray(-1)
 
 

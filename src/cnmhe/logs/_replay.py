@@ -27,9 +27,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.dynamics import GRAVITY, VEHICLES, RotorGeometry, VehicleParams, crazyflie21
-from cnmhe.estimation._protocol import DownlinkMeas, FrameInfo
+from cnmhe.estimation import DownlinkMeas, FrameInfo
 from cnmhe.io import FlightLog, LogMeta, ResampleReport, resample_log
-from cnmhe.runtime._devices import batch_devices, shard_batch
+from cnmhe.runtime import batch_devices, shard_batch
 
 ESTIMATOR_RATE_HZ = 50.0
 CHUNK_FRAMES = 500  # replay_batch pads to a multiple of this: nearby lengths share a compile
@@ -116,7 +116,7 @@ def prepare_log(log: FlightLog, rate_hz: float = ESTIMATOR_RATE_HZ) -> PreparedL
     F_ref = np.full((T, 3), np.nan) if F_ref is None else np.asarray(F_ref, float)
     nan3 = np.full((T, 3), np.nan)
     info = FrameInfo(t=np.asarray(log50.t), p_meas=np.asarray(log50.p_w), ref_p=nan3,
-                     ref_v=nan3, F_true_w=np.where(log50.valid[:, None], F_ref, np.nan),
+                     ref_v=nan3, F_true_w=np.where(meas.valid[:, None], F_ref, np.nan),
                      tau_true_b=nan3, context=np.full(T, -1, np.int32))
     for n in notes:
         warnings.warn(n, ReplayWarning, stacklevel=2)
@@ -146,21 +146,28 @@ def _first_packet(meas: DownlinkMeas) -> DownlinkMeas:
                         fix(m0.M_b, jnp.zeros(3)), m0.valid)
 
 
-def _run(estimator, meas: DownlinkMeas, info: FrameInfo):
+def _run(estimator, meas: DownlinkMeas, info: FrameInfo
+         ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(F, tau, tag) of every packet; tag is `estimator.tag(state)` after the packet where the
     estimator has that method (a contextual bank: the context its weights were chosen for),
     else -1."""
     tag = getattr(estimator, "tag", None)
+    init = estimator.init(_first_packet(meas))
 
     def body(state, packet):
         state, F, tau = estimator.update(state, *packet)
-        out = (F, tau) if tag is None else (F, tau, jnp.asarray(tag(state), jnp.int32))
-        return state, out
+        return state, (F, tau)
 
-    _, out = jax.lax.scan(body, estimator.init(_first_packet(meas)), (meas, info))
     if tag is None:  # nothing to carry through the loop
-        out = (*out, jnp.full(meas.valid.shape, -1, jnp.int32))
-    return out
+        _, (F, tau) = jax.lax.scan(body, init, (meas, info))
+        return F, tau, jnp.full(meas.valid.shape, -1, jnp.int32)
+
+    def tagged(state, packet):
+        state, (F, tau) = body(state, packet)
+        return state, (F, tau, jnp.asarray(tag(state), jnp.int32))
+
+    _, (F, tau, tags) = jax.lax.scan(tagged, init, (meas, info))
+    return F, tau, tags
 
 
 _replay_one = eqx.filter_jit(_run)

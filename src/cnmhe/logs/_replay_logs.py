@@ -38,6 +38,7 @@ from cnmhe.io import (
     atomic_write_text,
     read_log,
 )
+from cnmhe.logs._plots import plot_force_estimates, plot_rmse_bars
 from cnmhe.logs._replay import PreparedLog, prepare_log, replay_batch
 from cnmhe.logs._train import log_digest
 
@@ -214,8 +215,8 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
     preps = [prepare_log(log, rate_hz) for log in logs]
     items = [(p.meas, p.info) for p in preps]
     per_est = {n: replay_batch(estimators[n], items, batch_size=batch_size) for n in names}
-    tag_names = {n: list(estimators[n].context_names) for n in names
-                 if getattr(estimators[n], "context_names", None)}
+    tag_names = {n: list(ctx) for n in names
+                 if (ctx := getattr(estimators[n], "context_names", None))}
     log_names = _unique_names(paths)
 
     flights, estimates = [], {}
@@ -250,8 +251,6 @@ def replay_logs(paths: Sequence[str | Path], estimators: Mapping[str, object],
                                             tag_names), tmp)
         result.files.append(target)
     if plots:
-        from cnmhe.logs._plots import plot_force_estimates, plot_rmse_bars
-
         first = log_names[0]
         result.files.append(plot_force_estimates(preps[0], estimates[first], names,
                                                  out / f"force_{first}.png", title=first,

@@ -167,8 +167,9 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     meas = DownlinkMeas(down_in.nav.v_w, down_in.nav.omega_b, down_in.nav.q_wb, down_in.f,
                         down_in.M_b, ok_down)
     sp = _setpoint(sc, i)
+    context = context_at_quadrant(sc, on.plant.p_w)
     info = FrameInfo(k * cfg.frame_dt, down_in.nav.p_w, sp.p, sp.v, c.F_true, c.tau_true,
-                     context_at_quadrant(sc, on.plant.p_w))
+                     context)
     est, F_est, tau_est = estimator.update(c.est, meas, info)
     tag = estimator.tag(est) if hasattr(estimator, "tag") else jnp.asarray(-1)
     qu, up_in, ok_up = link_step(cfg.uplink, c.uplink, Uplink(sp, F_est, tau_est),
@@ -187,7 +188,7 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
         p_ref=sp.p, p_est=on.ekf.p_w, v_est=on.ekf.v_w, F_true_w=F_mean,
         tau_true_b=tau_mean, F_est_w=F_est, tau_est_b=tau_est, f_cmd=f_t.mean(),
         M_cmd=M_t.mean(0), wind_w=wind_at(sc.field, on.gust, s.p_w[None])[0],
-        context=info.context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down,
+        context=context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down,
         est_tag=jnp.asarray(tag, jnp.int32), F_res_w=F_res, tau_res_b=tau_res)
     return LoopCarry(on_new, est, qu, qd, down_out, F_mean, tau_mean, c.key), rec
 
