@@ -274,7 +274,7 @@ def _run_ray(fn: Callable[..., Any], jobs: list[dict], max_workers: int | None,
 
 def _import_ray():
     try:
-        import ray
+        import ray  # here, not at the top: Ray is an optional extra (contextual-neuromhe[ray])
     except ImportError as exc:
         raise ImportError("executor='ray' needs Ray, which is not installed: "
                           "pip install 'contextual-neuromhe[ray]'") from exc
