@@ -17,6 +17,8 @@ demo: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks scripts
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/pyright
 
 test: $(STAMP) lint
 	$(PY) -m pytest
