@@ -12,22 +12,23 @@ from cnmhe.experiments._recognition import recognition_study
 from cnmhe.experiments._reproduce import plan as plan_reproduction
 from cnmhe.experiments._reproduce import reproduce as reproduce_run
 from cnmhe.experiments._resolve import BANK_METHODS, resolve_method
-from cnmhe.experiments._simsource import SimSource
-from cnmhe.experiments._simtrain import (
+from cnmhe.experiments._seeds import (
     EVAL_SEED_BASE,
-    TRAIN_FRAMES,
     TRAIN_SEED_BASE,
-    SimTraining,
-    train_context,
-    train_contexts,
+    VAL_SEED_BASE,
+    eval_seed,
     train_seed,
+    val_seed,
 )
+from cnmhe.experiments._simsource import SimSource
+from cnmhe.experiments._simtrain import TRAIN_FRAMES, SimTraining, train_context, train_contexts
 
 __all__ = [
-    "BANK_METHODS", "EVAL_SEED_BASE", "METHODS", "TRAIN_FRAMES", "TRAIN_SEED_BASE", "Method",
-    "SimSource", "SimTraining", "ape", "base_method", "check_method", "evaluate_grid",
+    "BANK_METHODS", "EVAL_SEED_BASE", "METHODS", "TRAIN_FRAMES", "TRAIN_SEED_BASE",
+    "VAL_SEED_BASE", "Method",
+    "SimSource", "SimTraining", "ape", "base_method", "check_method", "eval_seed", "evaluate_grid",
     "flight_metrics", "fly_batch", "fly_one", "format_table", "grid_flights", "link_metrics",
     "loop_config", "mean_interval", "plan_reproduction", "recognition_study", "reproduce_run",
-    "resolve_method", "summarize", "train_context", "train_contexts", "train_seed",
+    "resolve_method", "summarize", "train_context", "train_contexts", "train_seed", "val_seed",
     "write_flight",
 ]

@@ -20,6 +20,7 @@ from cnmhe.contextual import (
 from cnmhe.dynamics import crazyflie21
 from cnmhe.experiments._methods import Method
 from cnmhe.experiments._metrics import flight_metrics
+from cnmhe.experiments._seeds import VAL_SEED_BASE, flight_seed, val_seed
 from cnmhe.experiments._simtrain import TRAIN_FRAMES
 from cnmhe.sim import (
     LoopConfig,
@@ -31,12 +32,7 @@ from cnmhe.sim import (
 )
 from cnmhe.world import CONTEXTS, context_by_name
 
-VAL_SEED_BASE = 5_000  # V and the recogniser's prototypes: neither training nor test seeds
 METRICS = ("rmse_ape", "max_ape", "force_rmse")
-
-
-def val_seed(context_index: int, k: int) -> int:
-    return VAL_SEED_BASE + 100 * context_index + k
 
 
 def single_estimator(net, rec: RecognizerConfig | None = None) -> BankEstimator:
@@ -80,7 +76,8 @@ def evaluate_table(nets: list, model_names: list[str], *, contexts=None, seeds: 
         full = part + part[:1] * pad
         est = stack_estimators([single_estimator(nets[i]) for i, _, _ in full])
         sc = stack_scenarios([base_sc[ctxs[j].name] for _, j, _ in full])
-        seed_of = (lambda c, k: seed_base + 100 * c + k) if seed_base is not None else val_seed
+        seed_of = ((lambda c, k: flight_seed(seed_base, c, k)) if seed_base is not None
+                   else val_seed)
         keys = sim_keys([seed_of(ctxs[j].index, s) for _, j, s in full])
         rec = simulate(loop, est, sc, keys, batched=True, per_flight_estimator=True,
                        chunk_frames=300)

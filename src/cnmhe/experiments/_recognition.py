@@ -12,7 +12,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from cnmhe.experiments._resolve import resolve_method
-from cnmhe.experiments._simtrain import EVAL_SEED_BASE, TRAIN_FRAMES
+from cnmhe.experiments._seeds import eval_seed
+from cnmhe.experiments._simtrain import TRAIN_FRAMES
 from cnmhe.io import atomic_write_text
 from cnmhe.report import short_name
 from cnmhe.sim import LoopConfig, sim_keys, simulate, stack_scenarios, training_scenario
@@ -79,7 +80,7 @@ def recognition_study(bank_dir: Path, out: Path, seeds: int = 2) -> dict:
         for s in range(seeds):
             scs.append(training_scenario(c.name, n_frames=TRAIN_FRAMES))
             labels.append(c.index)
-            seeds_.append(EVAL_SEED_BASE + 100 * c.index + s)
+            seeds_.append(eval_seed(c.index, s))
     rec = simulate(LoopConfig.default(disturbance_aware=True), m.estimator,
                    stack_scenarios(scs), sim_keys(seeds_), batched=True, chunk_frames=300)
     recs = [type(rec)(*(x[i] for x in rec)) for i in range(len(scs))]

@@ -6,8 +6,8 @@ one vmapped batch, each with its own network and optimiser state. An episode is 
 flights (the paper's five). The episode loop, the stop, the checkpoints and the model files are
 the trainer's.
 
-Seeds: training sample s of context c uses seed TRAIN_SEED_BASE + 100 c + s; evaluation flights
-use seeds from EVAL_SEED_BASE on, so training never sees an evaluation flight.
+Seeds: training sample s of context c flies `train_seed(c, s)` (`_seeds.py`: no other flight of
+the experiments uses those seeds).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from cnmhe.estimation import MHEConfig
+from cnmhe.experiments._seeds import train_seed
 from cnmhe.learning import LearnState, TrainConfig, TrainResult, learner, train
 from cnmhe.sim import (
     LoopConfig,
@@ -32,15 +33,8 @@ from cnmhe.sim import (
 )
 from cnmhe.world import Context, context_by_name
 
-TRAIN_SEED_BASE = 0
-EVAL_SEED_BASE = 10_000
 TRAIN_FRAMES = 600  # 12 s: the 11 s training line and its hold, a whole number of chunks
 CHUNK = 300
-
-
-def train_seed(context_index: int, sample: int) -> int:
-    """The seed of training flight `sample` of the context with index `context_index`."""
-    return TRAIN_SEED_BASE + 100 * context_index + sample
 
 
 class SimTraining:
