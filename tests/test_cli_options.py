@@ -24,12 +24,12 @@ def _default(command, option: str):
 
 def test_train_and_select_defaults_are_the_training_configurations():
     cfg = TrainConfig()
-    for command in (_models.train, _models.select):
+    for command in (_models.train_command, _models.select_command):
         assert _default(command, "loss") == cfg.loss.kind == "supervised"
         assert _default(command, "episodes") == cfg.max_episodes
         assert _default(command, "samples") == cfg.samples
-    assert _default(_models.train, "net") == cfg.net
-    assert _default(_models.train, "lr") == cfg.lr
+    assert _default(_models.train_command, "net") == cfg.net
+    assert _default(_models.train_command, "lr") == cfg.lr
 
 
 def test_every_string_choice_of_the_cli_is_typed():

@@ -64,8 +64,8 @@ def _reading(bar):
     return lambda m, d, n: bar.update(task, description=m, completed=d, total=n)
 
 
-@app.command()
-def replay(
+@app.command("replay")
+def replay_command(
     logs: list[Path] = typer.Argument(None, help="flight logs in the schema (.parquet, or .csv "
                                                  "with its .meta.json sidecar)"),
     model: Path = typer.Option(None, help="trained model file: replay its NeuroMHE too"),

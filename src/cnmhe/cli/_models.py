@@ -46,8 +46,8 @@ def _train_config(loss: Loss, episodes: int, samples: int, net: Net,
                        loss=LossConfig(kind=loss.value))
 
 
-@app.command()
-def train(
+@app.command("train")
+def train_command(
     context: str = typer.Option(..., help="context to train on (see `cnmhe contexts`); 'all' "
                                           "trains every context at once"),
     out: Path = typer.Option(Path("runs/bank"), help="bank folder: models go to OUT/models"),
@@ -120,8 +120,8 @@ def _selection_config(selector: Selector | None, alpha: AlphaMode | None,
         _fail(f"--beta {beta!r}: {exc}")
 
 
-@app.command()
-def select(
+@app.command("select")
+def select_command(
     budget: int = typer.Option(3, help="K, the number of contexts to train"),
     out: Path = typer.Option(Path("runs/bank"), help="bank folder"),
     executor: Executor = typer.Option(Executor.local, help="serial, local (processes) or ray"),
@@ -186,8 +186,8 @@ def select(
     console.print(f"wrote {out}/manifest.json, V.json, V.csv, V.png and models/")
 
 
-@app.command()
-def table(bank: Path = typer.Argument(..., help="bank folder")):
+@app.command("table")
+def table_command(bank: Path = typer.Argument(..., help="bank folder")):
     """Print the performance table V of a bank and draw it (BANK/V.png)."""
     try:
         b = load_bank(bank)

@@ -46,7 +46,7 @@ class AlphaMode(StrEnum):
     fitted = "fitted"
 
 
-class Trajectory(StrEnum):
+class TrajectoryChoice(StrEnum):
     """Reference paths (`cnmhe.trajectories.TRAJECTORIES`)."""
 
     hover = "hover"
@@ -55,7 +55,7 @@ class Trajectory(StrEnum):
     line = "line"
 
 
-class Method(StrEnum):
+class MethodChoice(StrEnum):
     """Flight methods (`cnmhe.experiments.METHODS`)."""
 
     base = "base"
@@ -93,7 +93,8 @@ class RecogniseFrom(StrEnum):
 MIRRORS: dict[type[Enum], str] = {
     Loss: "cnmhe.learning:LOSS_KINDS", Executor: "cnmhe.runtime:EXECUTORS",
     Selector: "cnmhe.contextual:SELECTORS", AlphaMode: "cnmhe.contextual:ALPHA_MODES",
-    Trajectory: "cnmhe.trajectories:TRAJECTORIES", Method: "cnmhe.experiments:METHODS",
+    TrajectoryChoice: "cnmhe.trajectories:TRAJECTORIES",
+    MethodChoice: "cnmhe.experiments:METHODS",
     Layout: "cnmhe.dynamics:LAYOUTS", Vehicle: "cnmhe.dynamics:VEHICLES",
     RecogniseFrom: "cnmhe.contextual._switching:SOURCES",
 }

@@ -11,7 +11,7 @@ import typer
 from rich.table import Table
 
 from cnmhe.cli._app import _fail, _progress, _warn, app, console, err_console
-from cnmhe.cli._options import Executor, Layout, Method, Trajectory, Vehicle
+from cnmhe.cli._options import Executor, Layout, MethodChoice, TrajectoryChoice, Vehicle
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
 from cnmhe.contextual import load_bank
@@ -36,8 +36,8 @@ from cnmhe.world import CONTEXTS, ENVIRONMENTS, context_by_name, environment
 FORCE = typer.Option(False, "--force", help="replace OUT if it already holds a run's files")
 
 
-@app.command()
-def contexts():
+@app.command("contexts")
+def contexts_command():
     """List the 13 training contexts of the paper."""
     t = Table(title="training contexts (straight line along +x through one fan's jet)")
     for col in ("index", "name", "direction", "level", "speed at the line [m/s]"):
@@ -47,8 +47,8 @@ def contexts():
     console.print(t)
 
 
-@app.command()
-def envs():
+@app.command("envs")
+def envs_command():
     """List the three test environments and their quadrant contexts."""
     t = Table(title="test environments (1.5 m x 1.5 m x 1 m)")
     for col in ("env", "fans", "quadrants (x-,y-) (x+,y-) (x+,y+) (x-,y+)"):
@@ -59,13 +59,14 @@ def envs():
     console.print(t)
 
 
-@app.command()
-def fly(
+@app.command("fly")
+def fly_command(
     env: int = typer.Option(3, "--env", help="test environment: 1, 2 or 3"),
-    trajectory: Trajectory = typer.Option(Trajectory.figure8, help="reference path"),
-    method: Method = typer.Option(Method.base, help="base (EKF + Lee), mhe, neuromhe (--model), "
-                                                    "or a bank's one, k, full, random-k, "
-                                                    "kmedian-k (--bank)"),
+    trajectory: TrajectoryChoice = typer.Option(TrajectoryChoice.figure8, help="reference path"),
+    method: MethodChoice = typer.Option(MethodChoice.base, help="base (EKF + Lee), mhe, "
+                                                                "neuromhe (--model), or a bank's "
+                                                                "one, k, full, random-k, "
+                                                                "kmedian-k (--bank)"),
     context: str = typer.Option(None, help="fly in one training context's wind instead of the "
                                            "environment's fans (see `cnmhe contexts`)"),
     corner: int = typer.Option(0, help="hover start corner 0..3"),
@@ -127,9 +128,9 @@ def fly(
     _print_metrics(metrics, out)
 
 
-@app.command()
-def evaluate(
-    method: Method = typer.Option(Method.base, help="method to evaluate"),
+@app.command("evaluate")
+def evaluate_command(
+    method: MethodChoice = typer.Option(MethodChoice.base, help="method to evaluate"),
     seeds: int = typer.Option(5, help="seeds per cell (hover: per corner)"),
     envs: str = typer.Option("1,2,3", help="comma-separated environments"),
     model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
@@ -165,8 +166,8 @@ def evaluate(
     console.print(f"wrote {out}/rows.json and table.md")
 
 
-@app.command()
-def reproduce(
+@app.command("reproduce")
+def reproduce_command(
     quick: bool = typer.Option(False, help="shorter training and fewer seeds (same methods, "
                                            "same grid)"),
     out: Path = typer.Option(Path("runs/reproduce"), help="output folder"),
@@ -228,8 +229,8 @@ def reproduce(
                   f"{out}/report.html")
 
 
-@app.command()
-def recognition(
+@app.command("recognition")
+def recognition_command(
     bank: Path = typer.Argument(..., help="bank folder (with V and the fitted recogniser)"),
     out: Path = typer.Option(Path("runs/recognition"), help="output folder"),
     seeds: int = typer.Option(2, help="held-out flights per context"),
