@@ -42,12 +42,12 @@ def test_an_existing_file_is_refused_before_any_work(tmp_path):
 
 
 def test_fly_into_a_file_fails_before_flying(tmp_path, monkeypatch):
-    import cnmhe.experiments._fly as fly_module
+    import cnmhe.cli._sim as sim_commands
 
     def no_flight(*a, **k):
         raise AssertionError("flew although --out was unusable")
 
-    monkeypatch.setattr(fly_module, "fly", no_flight)
+    monkeypatch.setattr(sim_commands, "fly_one", no_flight)
     f = tmp_path / "taken"
     f.write_text("x")
     r = runner.invoke(app, ["fly", "--trajectory", "hover", "--out", str(f)])

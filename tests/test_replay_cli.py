@@ -5,10 +5,10 @@ import json
 import pytest
 from typer.testing import CliRunner
 
+import cnmhe.cli._logs as log_commands
 from cnmhe.cli import app
 from cnmhe.estimation._ekf_dist import DisturbanceEKF
 from cnmhe.estimation._zero import ZeroEstimator
-from cnmhe.logs import _estimators as _replay_models
 from cnmhe.logs._estimators import baseline_estimators, example_log_paths
 
 runner = CliRunner()
@@ -27,7 +27,7 @@ def test_baselines_are_the_ekf_and_the_fixed_weight_mhe_on_the_logs_vehicle():
 
 def test_replay_example_prints_the_rmse_table_and_writes_files(tmp_path, monkeypatch):
     # The CLI's own estimators, swapped for two cheap ones: this tests the command, not them.
-    monkeypatch.setattr(_replay_models, "baseline_estimators",
+    monkeypatch.setattr(log_commands, "baseline_estimators",
                         lambda vehicle, exact=False: {"ekf": DisturbanceEKF(vehicle),
                                          "zero": ZeroEstimator()})
     out = tmp_path / "replay"
