@@ -1,6 +1,9 @@
 """The `cnmhe` command: listings, a real flight with its files, and clear errors."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
@@ -18,6 +21,18 @@ def test_contexts_and_envs_list_everything():
         assert name in r.output
     r = runner.invoke(app, ["envs"])
     assert r.exit_code == 0 and all(str(i) in r.output for i in (1, 2, 3))
+
+
+def test_the_installed_cnmhe_command_runs_in_a_fresh_process():
+    """The `cnmhe` entry point itself (the other tests call the app in this process)."""
+    exe = Path(sys.executable).with_name("cnmhe")
+    assert exe.is_file(), f"no cnmhe script beside {sys.executable}: pip install -e ."
+    r = subprocess.run([str(exe), "contexts"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "no_wind" in r.stdout and "downdraft_high" in r.stdout
+    r = subprocess.run([str(exe), "fly", "--env", "4"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 2 and "allowed: [1, 2, 3]" in " ".join(r.stderr.split())
 
 
 def test_fly_writes_metrics_log_and_pictures(tmp_path):

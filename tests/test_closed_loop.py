@@ -15,6 +15,9 @@ from cnmhe.sim import (
 )
 from cnmhe.world import CONTEXTS, WindField
 
+# 40 full-length flights (one batch) and long single flights: an end-to-end run
+pytestmark = pytest.mark.slow
+
 N_FRAMES = 1400  # 28 s: covers the longest trajectory (figure-8, 27.4 s)
 TRAJS = ("hover", "square", "figure8")
 

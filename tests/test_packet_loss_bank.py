@@ -13,6 +13,9 @@ from cnmhe.experiments._resolve import resolve_method
 from cnmhe.sim import environment_scenario
 from cnmhe.world import environment
 
+# eight closed-loop flights of the whole `fly --method k` path: an end-to-end run
+pytestmark = pytest.mark.slow
+
 N_FRAMES = 300  # 6 s of the figure-8 in environment 3: two chunks of `simulate`
 
 

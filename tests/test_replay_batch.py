@@ -58,6 +58,7 @@ def _replay_in_process(n_devices, path):
     return json.loads(r.stdout.strip().splitlines()[-1]), arrays
 
 
+@pytest.mark.slow  # two fresh processes, each compiling the replay from nothing
 def test_a_batch_split_over_two_cpu_devices_gives_the_one_device_estimates(tmp_path):
     info2, two = _replay_in_process(2, tmp_path / "two.npz")
     info1, one = _replay_in_process(1, tmp_path / "one.npz")

@@ -49,6 +49,7 @@ def test_the_readme_line_is_the_tiny_configuration():
         assert int(value(f"--{key}")) == TINY[key]
 
 
+@pytest.mark.slow  # two whole reproduce runs
 def test_same_command_twice_gives_the_same_numbers(runs):
     a, ma, b, mb = runs
     assert ma["input_hash"] == mb["input_hash"]
@@ -61,6 +62,7 @@ def test_same_command_twice_gives_the_same_numbers(runs):
     assert va == vb
 
 
+@pytest.mark.slow  # two whole reproduce runs
 def test_bank_table_and_selection(runs):
     a, m, _, _ = runs
     bank = load_bank(a / "bank")
@@ -74,6 +76,7 @@ def test_bank_table_and_selection(runs):
     assert len(bank.manifest.recognizer.prototypes) == 13
 
 
+@pytest.mark.slow  # two whole reproduce runs
 def test_every_method_flew_every_seed_and_the_report_shows_them(runs):
     a, m, _, _ = runs
     rows = []
@@ -97,6 +100,7 @@ def test_every_method_flew_every_seed_and_the_report_shows_them(runs):
     assert man["plan"]["contexts"] == ["no_wind", "headwind_high"]
 
 
+@pytest.mark.slow  # two whole reproduce runs
 def test_an_interrupted_run_resumes_without_redoing_finished_work(runs):
     a, m, _, _ = runs
     (a / "flights" / "kmedian-k.json").unlink()  # as if killed during the last method
