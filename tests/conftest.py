@@ -1,11 +1,28 @@
-"""Test set-up: cnmhe's JAX set-up (`cnmhe.configure()`: float64, CPU devices, compile cache) and a
-fixed hypothesis profile."""
+"""Test set-up: jaxtyping's runtime shape checks, cnmhe's JAX set-up (`cnmhe.configure()`:
+float64, CPU devices, compile cache) and a fixed hypothesis profile.
+
+The import hook must be installed before the first import of cnmhe, so it comes first. It checks
+every annotated function of the packages in JAXTYPED with beartype, shapes included (jaxtyping
+binds the axis names of one call, so `Float[Array, "horizon 12"]` in two arguments must agree).
+Inside `jit` the check runs once, while tracing, and costs nothing afterwards.
+"""
 
 import os
 
 from hypothesis import settings
+from jaxtyping import install_import_hook
 
-import cnmhe
+# Packages whose annotations hold at run time. Not yet the others: their boundary functions take
+# user values (a bare int where `float` is written, an unknown string for a `Literal`) on purpose
+# and raise a ValueError that names the field, which beartype would pre-empt with a TypeCheckError;
+# dynamics annotates one quaternion where its functions broadcast over batches; learning and
+# contextual use Protocols that are not @runtime_checkable.
+# CNMHE_TEST_JAXTYPED="cnmhe.estimation,cnmhe.sim" tries others; an empty value turns checks off.
+JAXTYPED = [p for p in os.environ.get("CNMHE_TEST_JAXTYPED", "cnmhe.estimation").split(",") if p]
+if JAXTYPED:
+    install_import_hook(JAXTYPED, "beartype.beartype")
+
+import cnmhe  # noqa: E402
 
 cnmhe.configure()
 

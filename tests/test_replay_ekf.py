@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from jaxtyping import TypeCheckError
 
 from cnmhe.dynamics import GRAVITY, crazyflie21, quat_to_rot
 from cnmhe.estimation._ekf_dist import DisturbanceEKF, DisturbanceEKFConfig
@@ -199,5 +200,8 @@ def test_init_takes_the_first_packet_and_survives_nan():
 @pytest.mark.parametrize("field,value", [("sigma_v", 0.0), ("rw_force", -1.0),
                                          ("dt", float("nan")), ("prior_torque", "big")])
 def test_config_refuses_bad_noise_levels(field, value):
-    with pytest.raises(ValueError, match=f"DisturbanceEKFConfig.{field} = "):
+    # A string where a float is annotated: the tests' runtime type checker (conftest) refuses it,
+    # naming the parameter, before the config's own check can.
+    refused = (ValueError, TypeCheckError) if isinstance(value, str) else ValueError
+    with pytest.raises(refused, match=f"DisturbanceEKFConfig.{field} = |parameter '{field}'"):
         DisturbanceEKFConfig(**{field: value})

@@ -185,7 +185,7 @@ def _chol3_solve(S: Float[Array, "3 3"], B: Float[Array, "3 n"]) -> Float[Array,
     return jnp.stack([x0, x1, x2])
 
 
-def _update_block(state: EKFState, r: Vec3, i0: int, std: float, reset: bool) -> EKFState:
+def _update_block(state: EKFState, r: Vec3, i0: int, std: float | Scalar, reset: bool) -> EKFState:
     """One 3-row update with H = [0 .. I (at columns i0:i0+3) .. 0].
 
     Covariance by P - K H P, symmetrised (float64 keeps it positive definite at these sizes; a
@@ -209,7 +209,8 @@ def _update_block(state: EKFState, r: Vec3, i0: int, std: float, reset: bool) ->
     return cand
 
 
-def _maybe_update(state: EKFState, r: Vec3, i0: int, std: float, new, reset: bool) -> EKFState:
+def _maybe_update(state: EKFState, r: Vec3, i0: int, std: float | Scalar, new,
+                  reset: bool) -> EKFState:
     """Apply the update only when `new`. A real branch (lax.cond): when the flag is the same for a
     whole batch (sensor schedules are), vmap keeps it a branch and skipped updates cost nothing."""
     return jax.lax.cond(jnp.asarray(new), lambda s: _update_block(s, r, i0, std, reset),
