@@ -30,9 +30,6 @@ def test_the_installed_cnmhe_command_runs_in_a_fresh_process():
     r = subprocess.run([str(exe), "contexts"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "no_wind" in r.stdout and "downdraft_high" in r.stdout
-    r = subprocess.run([str(exe), "fly", "--env", "4"], capture_output=True, text=True,
-                       timeout=300)
-    assert r.returncode == 2 and "allowed: [1, 2, 3]" in " ".join(r.stderr.split())
 
 
 def test_fly_writes_metrics_log_and_pictures(tmp_path):

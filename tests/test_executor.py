@@ -76,7 +76,8 @@ def ray_session():
     ray.shutdown()
 
 
-@pytest.fixture(scope="module", params=PARALLEL)
+# starting a local Ray instance is an end-to-end run of its own: slow
+@pytest.fixture(scope="module", params=["local", pytest.param("ray", marks=pytest.mark.slow)])
 def batch(request, tmp_path_factory):
     if request.param == "ray":
         request.getfixturevalue("ray_session")
