@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NoReturn
+
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -26,7 +28,7 @@ console = Console()
 err_console = Console(stderr=True)  # errors, warnings and progress: stdout keeps the results
 
 
-def _fail(msg: str) -> None:
+def _fail(msg: str) -> NoReturn:
     # soft_wrap: a path in the message stays on one line (copyable); escape: "[...]" is text
     err_console.print(f"[bold red]error:[/] {escape(msg)}", soft_wrap=True)
     raise typer.Exit(2)

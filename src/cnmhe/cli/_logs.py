@@ -19,7 +19,7 @@ from cnmhe.cli._outdir import claim as _claim
 from cnmhe.cli._tables import print_table
 from cnmhe.contextual import load_bank
 from cnmhe.io import LogValidationError, ValidationConfig
-from cnmhe.learning import LossConfig, TrainConfig
+from cnmhe.learning import LossConfig, LossKind, TrainConfig
 from cnmhe.logs import (
     bank_estimator_from_folder,
     baseline_estimators,
@@ -177,7 +177,7 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=No
     return ls
 
 
-def _log_config(episodes: int, net: str, lr: float, loss: str):
+def _log_config(episodes: int, net: str, lr: float, loss: LossKind) -> TrainConfig:
 
     try:
         cfg = default_log_config(episodes, net, lr)
@@ -191,7 +191,7 @@ def _mN(v) -> str:
 
 
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
-                          lr: float, holdout: int, loss: str, config=None) -> None:
+                          lr: float, holdout: int, loss: LossKind, config=None) -> None:
     """`cnmhe train --logs DIR --context NAME` (`config`: validation settings and limits)."""
     ls = _load_set(folder, holdout, config=config)
     cfg = _log_config(episodes, net, lr, loss)
@@ -219,7 +219,7 @@ def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: in
 
 
 def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: int,
-                           holdout: int, selection, loss: str, contexts: str | None,
+                           holdout: int, selection, loss: LossKind, contexts: str | None,
                            config=None) -> None:
     """`cnmhe select --logs DIR --budget K` (`config`: validation settings and limits)."""
     ls = _load_set(folder, holdout, contexts, config)

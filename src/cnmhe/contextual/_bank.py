@@ -20,7 +20,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Literal, cast, get_args
 
 import numpy as np
 
@@ -31,6 +31,7 @@ from cnmhe.world import CONTEXT_NAMES
 
 BANK_FORMAT = 1
 SourceKind = Literal["sim", "logs"]
+_Float3 = tuple[float, float, float]
 SOURCES: tuple[str, ...] = get_args(SourceKind)
 # Keys a source may add to the manifest beside the common ones (JSON values).
 _COMMON = ("format", "source", "models", "selection", "selector", "notes", "has_table",
@@ -59,9 +60,12 @@ class RecognizerRecord:
 
     @classmethod
     def of(cls, prototypes, contexts, drag=None) -> RecognizerRecord:
-        rows = tuple(tuple(float(v) for v in r) for r in np.asarray(prototypes, float))
-        c = None if drag is None else tuple(float(v) for v in np.asarray(drag, float))
-        return cls(rows, tuple(contexts), c)  # pyright: ignore[reportArgumentType] (3-tuples)
+        # 3-tuples: the prototypes are (n, 3) (__post_init__ checks), the drag a 3-vector
+        rows = cast(tuple[_Float3, ...],
+                    tuple(tuple(float(v) for v in r) for r in np.asarray(prototypes, float)))
+        c = None if drag is None else cast(_Float3,
+                                           tuple(float(v) for v in np.asarray(drag, float)))
+        return cls(rows, tuple(contexts), c)
 
     @property
     def array(self) -> np.ndarray:

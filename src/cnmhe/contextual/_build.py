@@ -43,12 +43,15 @@ class BankSource(Protocol):
         training: the training configuration, as recorded in the manifest.
     """
 
-    kind: SourceKind
+    @property
+    def kind(self) -> SourceKind: ...
     space: ContextSpace
     metric: str
     seeds: tuple[int, ...]
     notes: str
-    training: dict[str, Any]
+
+    @property
+    def training(self) -> dict[str, Any]: ...
 
     def train(self, root: Path, contexts: Sequence[str]) -> None:
         """Make sure root/models/<context>.cnmhe holds a valid model of each context."""

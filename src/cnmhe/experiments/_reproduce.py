@@ -38,6 +38,7 @@ from cnmhe.experiments._simsource import SimSource
 from cnmhe.io import atomic_write_text, json_default, write_record
 from cnmhe.learning import LossConfig, TrainConfig, read_meta
 from cnmhe.report import EvalResults, FlightRow, load_records, write_report
+from cnmhe.runtime import ExecutorName
 from cnmhe.world import CONTEXT_NAMES, context_by_name
 
 METHODS = ("base", "one", "k", "full", "random-k", "kmedian-k")
@@ -73,7 +74,7 @@ def _hash(obj) -> str:
 
 
 def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
-              executor: str = "local", workers: int = 2,
+              executor: ExecutorName = "local", workers: int = 2,
               say: Callable[[str], None] = print,
               bar: Callable[[str, int, int], None] | None = None, **overrides) -> dict:
     """Run the whole evaluation into `out`; returns the manifest."""
@@ -145,6 +146,8 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
     recs = load_records(results, out, seed=0)
     space = ContextSpace.paper(contexts=[context_by_name(c) for c in p["contexts"]])
     V = bank.table
+    if V is None:  # build_bank(full=True) writes V: a folder without it was not made here
+        raise ValueError(f"bank {bank_dir} has no table V; delete it to rebuild the bank")
     study = selection_study(np.asarray(V.values), space, ks=range(1, space.n + 1),
                             n_random=200, seed=0)
     trace = _trace_from_manifest(bank.manifest.selector, space, V, p["budget"])

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from cnmhe.contextual import ContextSpace, RecognizerRecord
+from cnmhe.contextual import ContextSpace, RecognizerRecord, SourceKind
 from cnmhe.experiments._contextual import evaluate_table, fitted_recognizer
 from cnmhe.experiments._simtrain import train_contexts
 from cnmhe.learning import TrainConfig, load_net, read_meta, save_trained
@@ -140,7 +140,7 @@ class SimSource:
         executor, workers: where the training and evaluation jobs run.
     """
 
-    kind = "sim"
+    kind: SourceKind = "sim"
 
     def __init__(self, contexts: Sequence[str] | None = None, *, train: TrainConfig,
                  seeds: int = 2, metric: str = "rmse_ape", executor: ExecutorName = "local",

@@ -15,7 +15,9 @@ import hashlib
 import io
 import json
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import equinox as eqx
 import jax
@@ -25,6 +27,8 @@ import cnmhe
 from cnmhe.estimation import WeightMap
 from cnmhe.io import atomic_write_bytes
 from cnmhe.learning._nets import build_net
+
+Net = TypeVar("Net")  # the network type the skeleton builds
 
 FORMAT_VERSION = 1
 # Largest unpacked members read: a model's meta.json takes a few kB (configuration, training
@@ -117,7 +121,7 @@ def read_meta(path: str | Path) -> tuple[dict, bytes]:
     return meta, blob
 
 
-def load_model(path: str | Path, skeleton_from_meta) -> tuple[object, dict]:
+def load_model(path: str | Path, skeleton_from_meta: Callable[[dict], Net]) -> tuple[Net, dict]:
     """(net, meta): `skeleton_from_meta(meta)` builds a network of the right shapes."""
     meta, blob = read_meta(path)
     skeleton = skeleton_from_meta(meta)

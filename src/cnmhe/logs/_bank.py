@@ -30,6 +30,7 @@ from cnmhe.contextual import (
     RecognizerRecord,
     SelectionConfig,
     SelectionTrace,
+    SourceKind,
     build_bank,
     drag_coefficient,
     fit_prototypes,
@@ -115,7 +116,7 @@ class LogSource:
     logs (`log_prototypes`), with the vehicle's drag coefficient.
     """
 
-    kind = "logs"
+    kind: SourceKind = "logs"
     metric = "force_rmse_n"
     seeds = ()
     notes = "force RMSE on the validation logs (replay)"
