@@ -8,8 +8,7 @@ import jax
 import numpy as np
 import pytest
 
-from cnmhe.contextual import PerformanceTable
-from cnmhe.contextual import BankManifest, load_bank, write_manifest
+from cnmhe.contextual import BankManifest, PerformanceTable, load_bank, write_manifest
 from cnmhe.estimation._weights import WeightMap
 from cnmhe.learning._artifact import load_model, read_meta, save_model
 from cnmhe.learning._nets import build_net
