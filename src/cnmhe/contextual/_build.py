@@ -142,7 +142,7 @@ def build_bank(source: BankSource, root: str | Path, budget: int, *,
         say(f"training {len(names)} contexts")
         source.train(root, names)
         say("evaluating every model on every context (V)")
-        V = _table(source, names, source.evaluate(root, names), command)
+        V = _performance_table(source, names, source.evaluate(root, names), command)
         _, gp_trace = choose_contexts("gp", V, budget, space=space, config=selection)
         assert gp_trace is not None
         records["gp"] = trace_record(gp_trace, space)
@@ -162,7 +162,7 @@ def build_bank(source: BankSource, root: str | Path, budget: int, *,
         trace = select_contexts(space, budget, train_and_evaluate, selection)
         records["gp"] = trace_record(trace, space)
         models = list(trace.names)
-        V = _table(source, models, trace.rows, command)
+        V = _performance_table(source, models, trace.rows, command)
     manifest = BankManifest(
         source=source.kind, models=tuple(models), space_contexts=tuple(names),
         budget=int(budget), full=bool(full), recognizer=source.recognizer(),
@@ -173,7 +173,8 @@ def build_bank(source: BankSource, root: str | Path, budget: int, *,
     return BankResult(root, tuple(models), V, trace, manifest)
 
 
-def _table(source: BankSource, models: list[str], rows, command: str) -> PerformanceTable:
+def _performance_table(source: BankSource, models: list[str], rows, command: str
+                       ) -> PerformanceTable:
     return PerformanceTable(np.asarray(rows, float), tuple(models), tuple(source.space.names),
                             metric=source.metric, seeds=tuple(source.seeds), command=command,
                             notes=source.notes)

@@ -53,7 +53,7 @@ def _train(ls: LogSet, context: str, cfg: TrainConfig, progress: Progress | None
     return train_from_logs(flights, context, cfg, vehicle=ls.vehicle, progress=progress)
 
 
-def _save(root: Path, context: str, result: TrainResult, ls: LogSet) -> Path:
+def _save_model(root: Path, context: str, result: TrainResult, ls: LogSet) -> Path:
     result.meta["training"]["split"] = ls.split_dict()[context]
     path = save_trained(root / "models" / f"{context}.cnmhe", result)
     plot_training_curve(result.curve, root / "models" / f"{context}.curve.png", title=context)
@@ -71,7 +71,7 @@ def train_on_logs(ls: LogSet, context: str, out: str | Path, cfg: TrainConfig, *
     cfg = log_train_config(cfg)
     out = Path(out)
     result = _train(ls, context, cfg, progress)
-    path = _save(out, context, result, ls)
+    path = _save_model(out, context, result, ls)
     name, trained = model_estimator(path, ls.vehicle)
     ests = {**baseline_estimators(ls.vehicle), name: trained}
     rows, per_log = {}, {}
@@ -144,7 +144,8 @@ class LogSource:
     def train(self, root: Path, contexts) -> None:
         for ctx in contexts:
             self.say(f"training {ctx} from {len(self.logset.train[ctx])} log(s)")
-            _save(root, ctx, _train(self.logset, ctx, self.cfg, self.progress), self.logset)
+            result = _train(self.logset, ctx, self.cfg, self.progress)
+            _save_model(root, ctx, result, self.logset)
 
     def evaluate(self, root: Path, contexts) -> np.ndarray:
         return np.stack([rmse_by_context(self.logset, model_estimator(

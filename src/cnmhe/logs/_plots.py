@@ -5,34 +5,18 @@ Agg figures without pyplot (nothing global), written atomically as PNG.
 
 from __future__ import annotations
 
-import io
 import textwrap
 from pathlib import Path
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
 
-from cnmhe.io import atomic_write_bytes
+from cnmhe.report import new_figure, save_figure
 
 _COLORS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:cyan",
            "tab:brown", "tab:olive")
 # context bands: pale colours, none of them an estimator's line colour
 _BANDS = ("0.75", "khaki", "lightskyblue", "lightpink", "palegreen", "navajowhite", "plum",
           "paleturquoise")
-
-
-def _figure(size) -> Figure:
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
-
-
-def _save(fig: Figure, path: Path) -> Path:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    atomic_write_bytes(path, buf.getvalue())
-    return path
 
 
 def plot_force_estimates(prep, estimates: dict, names: list[str], path: str | Path,
@@ -48,11 +32,11 @@ def plot_force_estimates(prep, estimates: dict, names: list[str], path: str | Pa
     F_ref = np.asarray(prep.info.F_true_w)
     lost = ~np.asarray(prep.meas.valid, bool)
     tag_names = {n: v for n, v in (tag_names or {}).items() if n in names}
-    fig = _figure((9, 6.5 + 0.9 * len(tag_names)))
+    fig = new_figure((9, 6.5 + 0.9 * len(tag_names)))
     axes = fig.subplots(3 + len(tag_names), 1, sharex=True,
                         height_ratios=[3, 3, 3] + [1] * len(tag_names))
     for ax, (n, labels) in zip(axes[3:], tag_names.items(), strict=True):
-        _context_strip(ax, t, np.asarray(estimates[n][2]), list(labels), n)
+        _recognised_bands(ax, t, np.asarray(estimates[n][2]), list(labels), n)
     axes = axes[:3] if tag_names else axes
     for i, ax in enumerate(axes):
         if lost.any():
@@ -68,10 +52,10 @@ def plot_force_estimates(prep, estimates: dict, names: list[str], path: str | Pa
     fig.axes[-1].set_xlabel("time since log start [s]")
     axes[0].legend(loc="upper right", fontsize=8, ncols=min(4, len(names) + 1))
     axes[0].set_title(f"disturbance force, world frame{': ' + title if title else ''}")
-    return _save(fig, Path(path))
+    return save_figure(fig, path, dpi=110)
 
 
-def _context_strip(ax, t, tag, labels: list[str], name: str) -> None:
+def _recognised_bands(ax, t, tag, labels: list[str], name: str) -> None:
     """The recognised context at each packet (its best model set the weights): one pale band
     per context, named in a legend."""
     used = [k for k in np.unique(tag) if 0 <= k < len(labels)]
@@ -89,7 +73,7 @@ def plot_rmse_bars(result, path: str | Path) -> Path:
     groups = list(result.contexts) + ["all flights"]
     stats = [result.contexts[c] for c in result.contexts] + [result.overall]
     names = result.estimators
-    fig = _figure((max(6.0, 1.4 * len(groups) + 2), 4.0))
+    fig = new_figure((max(6.0, 1.4 * len(groups) + 2), 4.0))
     ax = fig.add_subplot()
     width = 0.8 / len(names)
     x0 = np.arange(len(groups))
@@ -108,4 +92,4 @@ def plot_rmse_bars(result, path: str | Path) -> Path:
     ax.set_title("disturbance-force RMSE against the log's reference")
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
-    return _save(fig, Path(path))
+    return save_figure(fig, path, dpi=110)

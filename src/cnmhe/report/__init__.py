@@ -16,6 +16,7 @@ from cnmhe.report._fig_envs import plot_environments
 from cnmhe.report._fig_flights import load_records, plot_flight_figures, read_record
 from cnmhe.report._fig_max_ape import plot_max_ape
 from cnmhe.report._fig_selection import plot_budget, plot_selection
+from cnmhe.report._figures import new_figure, save_figure
 from cnmhe.report._flight_plots import plot_ape_over_time, plot_path_3d, shade_contexts, short_name
 from cnmhe.report._paper import (
     PAPER_HEADLINE,
@@ -48,5 +49,6 @@ __all__ = [
     "headline", "load_records", "mean_interval", "mean_over_cells", "paper_headline",
     "plot_ape_over_time", "plot_budget", "plot_environments", "plot_flight_figures",
     "plot_max_ape", "plot_path_3d", "plot_selection", "read_record", "reduction",
-    "plot_training_curve", "shade_contexts", "short_name", "table1", "write_report",
+    "new_figure", "plot_training_curve", "save_figure", "shade_contexts", "short_name", "table1",
+    "write_report",
 ]

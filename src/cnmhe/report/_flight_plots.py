@@ -12,6 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from cnmhe.report._figures import save_figure  # noqa: E402
+
 _SHORT = {"left_crosswind": "LCW", "right_crosswind": "RCW", "headwind": "HW",
           "tailwind": "TW", "updraft": "UD", "downdraft": "DD", "none": "NW"}
 _SHADE = {"low": "tab:blue", "high": "tab:red"}
@@ -134,8 +136,8 @@ def plot_path_3d(records: dict, path: str | Path, bounds=None, fans=None, title:
 
 
 def _save(fig, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    """Write a pyplot figure atomically (`save_figure`), then release it."""
+    try:
+        return save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)

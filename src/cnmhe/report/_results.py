@@ -36,7 +36,7 @@ def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _check_metric(name: str, value, optional: bool) -> float | None:
+def _check_value(name: str, value, optional: bool) -> float | None:
     if value is None:
         if optional:
             return None
@@ -98,8 +98,8 @@ class FlightRow:
             if self.crashed and value is not None:
                 raise ValueError(f"FlightRow.{name} = {value!r} on a crashed flight; allowed: "
                                  "None (a crashed flight is reported as crashed, not a number)")
-            object.__setattr__(self, name, _check_metric(name, value, optional=self.crashed))
-        object.__setattr__(self, "force_rmse", _check_metric("force_rmse", self.force_rmse, True))
+            object.__setattr__(self, name, _check_value(name, value, optional=self.crashed))
+        object.__setattr__(self, "force_rmse", _check_value("force_rmse", self.force_rmse, True))
         if self.record is not None and (not isinstance(self.record, str) or not self.record):
             raise ValueError(f"FlightRow.record = {self.record!r}; allowed: a relative path "
                              "string or None")

@@ -25,17 +25,13 @@ import jax.core
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._types import Array, Bool, Float, Int
+from cnmhe._types import Array, Bool, Float, Int, as_float
 
 Packet = Any  # a pytree of arrays with fixed shapes
 
 # The ring buffer's default capacity: 64 frames = 1.28 s at 50 Hz, beyond any radio link a
 # closed loop can fly with (1 s each way already costs about 0.3 m of RMSE APE on a figure-8).
 MAX_LATENCY_FRAMES = 64
-
-
-def _as_float(x) -> Array:
-    return jnp.asarray(x, dtype=float)
 
 
 def _as_frames(n) -> Array:
@@ -61,7 +57,7 @@ class LinkConfig(eqx.Module):
     """
 
     latency_frames: Int[Array, ""] = eqx.field(converter=_as_frames, default=1)
-    loss_prob: Float[Array, ""] = eqx.field(converter=_as_float, default=0.0)
+    loss_prob: Float[Array, ""] = eqx.field(converter=as_float, default=0.0)
     max_latency_frames: int = eqx.field(static=True, default=MAX_LATENCY_FRAMES)
 
     def __check_init__(self):

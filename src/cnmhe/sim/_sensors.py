@@ -22,15 +22,11 @@ import jax.core
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._types import Array, Bool, Float, Int
+from cnmhe._types import Array, Bool, Float, Int, as_float
 from cnmhe.dynamics import quat_exp, quat_mul
 from cnmhe.sim._plant import PlantState
 
 _CHANNELS = ("pos", "vel", "att", "gyro")
-
-
-def _as_float(x) -> Array:
-    return jnp.asarray(x, dtype=float)
 
 
 def _concrete(x) -> np.ndarray | None:
@@ -60,10 +56,10 @@ class SensorConfig(eqx.Module):
         *_period: ticks between samples (>= 1).   *_latency: ticks of delay (>= 0).
     """
 
-    pos_std: Float[Array, ""] = eqx.field(converter=_as_float, default=0.002)
-    vel_std: Float[Array, ""] = eqx.field(converter=_as_float, default=0.02)
-    att_std: Float[Array, ""] = eqx.field(converter=_as_float, default=0.005)
-    gyro_std: Float[Array, ""] = eqx.field(converter=_as_float, default=0.01)
+    pos_std: Float[Array, ""] = eqx.field(converter=as_float, default=0.002)
+    vel_std: Float[Array, ""] = eqx.field(converter=as_float, default=0.02)
+    att_std: Float[Array, ""] = eqx.field(converter=as_float, default=0.005)
+    gyro_std: Float[Array, ""] = eqx.field(converter=as_float, default=0.01)
     pos_period: int = eqx.field(static=True, default=5)
     vel_period: int = eqx.field(static=True, default=5)
     att_period: int = eqx.field(static=True, default=2)

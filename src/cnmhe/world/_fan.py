@@ -34,7 +34,7 @@ import jax.core
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe._types import Array, ArrayLike, Float
+from cnmhe._types import Array, ArrayLike, Float, as_float
 
 _LN2 = float(np.log(2.0))
 _ONSET_DIAMETERS = 0.25  # length of the smooth onset in front of the outlet, in diameters
@@ -43,10 +43,6 @@ _ONSET_DIAMETERS = 0.25  # length of the smooth onset in front of the outlet, in
 def _is_concrete(x) -> bool:
     """False for tracers: a Fan rebuilt inside jit/vmap is not re-validated."""
     return not isinstance(x, jax.core.Tracer)
-
-
-def _as_float(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.float64)
 
 
 class Fan(eqx.Module):
@@ -84,8 +80,8 @@ class Fan(eqx.Module):
                  turbulence_intensity: ArrayLike = 0.1, core_diameters: ArrayLike = 5.5,
                  decay_B: ArrayLike = 5.9, spread_S: ArrayLike = 0.094,
                  shear_gain: ArrayLike = 1.0):
-        position = _as_float(position_w)
-        direction = _as_float(direction_w)
+        position = as_float(position_w)
+        direction = as_float(direction_w)
         if _is_concrete(direction):
             d = np.asarray(direction)
             norm = float(np.linalg.norm(d)) if d.shape == (3,) else float("nan")
@@ -95,13 +91,13 @@ class Fan(eqx.Module):
         direction = direction / jnp.linalg.norm(direction)
         self.position_w = position
         self.direction_w = direction
-        self.diameter = _as_float(diameter)
-        self.outlet_speed = _as_float(outlet_speed)
-        self.turbulence_intensity = _as_float(turbulence_intensity)
-        self.core_diameters = _as_float(core_diameters)
-        self.decay_B = _as_float(decay_B)
-        self.spread_S = _as_float(spread_S)
-        self.shear_gain = _as_float(shear_gain)
+        self.diameter = as_float(diameter)
+        self.outlet_speed = as_float(outlet_speed)
+        self.turbulence_intensity = as_float(turbulence_intensity)
+        self.core_diameters = as_float(core_diameters)
+        self.decay_B = as_float(decay_B)
+        self.spread_S = as_float(spread_S)
+        self.shear_gain = as_float(shear_gain)
 
     def __check_init__(self):
         if not _is_concrete(self.position_w):
