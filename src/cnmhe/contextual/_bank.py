@@ -130,7 +130,7 @@ class BankManifest:
         and their recogniser's prototypes are those of the 13 paper contexts."""
         try:
             models = tuple(str(e["context"]) for e in d["models"])
-            space = tuple(d.get("space_contexts") or d.get("recognizer", {}).get("contexts")
+            space = tuple(d.get("space_contexts") or (d.get("recognizer") or {}).get("contexts")
                           or ())
             rec_d = d.get("recognizer") or None
             rec = None

@@ -190,10 +190,11 @@ def select_from_logs(ls: LogSet, budget: int, out: str | Path, cfg: TrainConfig,
     """Algorithm 1 on logs (`build_bank` with a `LogSource`): pick `budget` contexts by the
     selector, train each from its logs, fill its row of V by replay; write the bank into `out`.
     """
+    n = log_context_space(ls).n
+    if not 1 <= budget <= n:  # before the source replays every validation log
+        raise ValueError(f"--budget {budget} must lie in 1..{n} (the contexts in the logs: "
+                         f"{ls.contexts})")
     source = LogSource(ls, cfg, progress=progress, say=say)
-    if not 1 <= budget <= source.space.n:
-        raise ValueError(f"--budget {budget} must lie in 1..{source.space.n} (the contexts in the "
-                         f"logs: {ls.contexts})")
     bank = build_bank(source, out, budget, selection=selection, command=command)
     return LogBankResult(bank, source.baselines, source.space, ls.split_dict())
 
