@@ -36,10 +36,11 @@ from cnmhe._types import Array, Bool, Float, Int
 from cnmhe.dynamics import GRAVITY, VehicleParams, crazyflie21, quat_to_rot
 from cnmhe.estimation._mhe_grad import window_sensitivity
 from cnmhe.estimation._mhe_model import NW, NX, ModelParams, TransitionInputs, step
-from cnmhe.estimation._mhe_solver import MHEWindow, solve_window
+from cnmhe.estimation._mhe_solver import MHEWindow
+from cnmhe.estimation._mhe_vjp import solve_mhe
 from cnmhe.estimation._protocol import DownlinkMeas
 from cnmhe.estimation._scale import theta_scale
-from cnmhe.estimation._weights import EPS, N_THETA, R11, weight_schedule
+from cnmhe.estimation._weights import EPS, N_THETA, R11
 
 STATUS_OK = 0
 STATUS_NOT_CONVERGED = 1  # KKT residual above tolerance: estimate held at the last good one
@@ -286,8 +287,9 @@ def mhe_step(cfg: MHEConfig, state: MHEState, meas: DownlinkMeas,
     x_init = jnp.concatenate([state.x[1:], x_end[None]], 0)
     w_init = jnp.concatenate([state.w[1:], jnp.zeros((1, NW))], 0)
 
-    weights = weight_schedule(theta * cfg.theta_scale(), N, cfg.r11, cfg.eps)
-    res = solve_window(params, cfg.dt, window, weights, x_init, w_init, cfg.iterations)
+    # Differentiable in theta and the window's data by the KKT recursion (`_mhe_vjp.py`).
+    res = solve_mhe(params, cfg.dt, window, theta * cfg.theta_scale(), x_init, w_init,
+                    horizon=N, r11=cfg.r11, eps=cfg.eps, iterations=cfg.iterations)
     finite = (jnp.all(jnp.isfinite(res.x)) & jnp.all(jnp.isfinite(res.w))
               & jnp.all(jnp.isfinite(res.lam)) & jnp.isfinite(res.kkt))
     converged = finite & (res.kkt <= cfg.tol * (1.0 + res.kkt_scale))

@@ -1,0 +1,161 @@
+"""The window's solve as a differentiable function whose derivative is the KKT recursion.
+
+`solve_mhe` returns what `solve_window` returns; under `jax.grad` (a closed-loop loss
+differentiated through the estimator) its custom VJP never differentiates the Gauss-Newton
+iterations. At the optimum z* = (x, w, lam) the KKT conditions g(z*, p) = 0 hold, with
+g = dLagr/dz and p the problem's data (theta, the measurements y, the transition inputs u and
+the arrival prior xbar). For a cotangent xbar_c of x:
+
+- theta: xbar_c . X with X = dx/dtheta, the paper's auxiliary MHE (Eqs. 10-16,
+  `window_sensitivity`) taken with X_bar = 0: the previous window's part of d xbar/dtheta
+  reaches theta through xbar's own cotangent, so counting it here would count it twice;
+- y, u, xbar: implicit differentiation by one adjoint solve. K = dg/dz (the Lagrangian's
+  Hessian, symmetric) gives dz/dp = -K^-1 dg/dp, so the cotangent of p is -mu^T dg/dp with
+  K mu = (xbar_c, 0, 0). K mu = rhs is the KKT system of the same linear-quadratic problem as
+  the auxiliary MHE with the linear term a = -xbar_c (one column instead of 25), solved by the
+  same recursion (`auxiliary_mhe`) on the three chains and the rotational block;
+  mu^T dg/dp = d/dp <dLagr/dz (z*, p), mu>, one forward-over-reverse derivative of the
+  Lagrangian (`lagrangian`), cheap because it is written directly.
+
+Dropped, on purpose: the cotangents of w, lam and the solver's diagnostics (w reaches only the
+next step's warm start and lam only the sensitivity, neither of which moves the optimum), and
+the cotangents of the warm start (x_init, w_init): the optimum does not depend on where the
+iterations began. The derivative is therefore exact at a converged solve; a window whose solve
+was not finite passes no derivative at all (zeros, never NaN).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+
+from cnmhe._types import Array, Float
+from cnmhe.estimation._mhe_grad import window_sensitivity
+from cnmhe.estimation._mhe_kalman import auxiliary_mhe
+from cnmhe.estimation._mhe_model import TRANS, ModelParams, TransitionInputs, trans_jacobians
+from cnmhe.estimation._mhe_rot import rot_costate_hessian, rot_jacobians
+from cnmhe.estimation._mhe_solver import MHEWindow, SolverResult, lagrangian, solve_window
+from cnmhe.estimation._weights import MHEWeights, weight_schedule
+
+_diag = jnp.vectorize(jnp.diag, signature="(n)->(n,n)")
+
+
+def kkt_adjoint(params: ModelParams, dt: float, window: MHEWindow, weights: MHEWeights,
+                x: Float[Array, "n1 12"], w: Float[Array, "n 6"], lam: Float[Array, "n 12"],
+                rhs: Float[Array, "n1 12"]):
+    """mu = K^-1 (rhs, 0, 0) at the converged solution (x, w, lam): (mu_x, mu_w, mu_lam).
+
+    The linear-quadratic problem with the Lagrangian's Hessian and the linear term -rhs on x,
+    no term on w and a zero prior mean, solved chain by chain and on the rotational block by
+    `auxiliary_mhe` with one right-hand column.
+    """
+    u = window.u
+    N = w.shape[0]
+    rows_t = jnp.array(TRANS)  # (3, 2)
+    mR = window.mask[:, None] * weights.R
+    # Translational chains: L^xx = diag(m R on v_i, 0), no second-order terms, L^ww = Q.
+    F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
+    s_t = mR[:, :3].T[..., None] * jnp.array([1.0, 0.0])  # (3, N+1, 2)
+    a_t = -jax.vmap(lambda r: rhs[:, r])(rows_t)[..., None]  # (3, N+1, 2, 1)
+    cov_t = jax.vmap(lambda r: jnp.diag(1.0 / weights.P[r]))(rows_t)
+    Q_t = weights.Q[:, :3].T[..., None, None]  # (3, N, 1, 1)
+    zeros_t = (jnp.zeros((3, 2, 1)), jnp.zeros((3, N, 2, 1)), jnp.zeros((3, N, 1, 1)))
+    aux_t = jax.vmap(auxiliary_mhe, (0, 0, 0, 0, 0, 0, 0, None, None))
+    X_t, W_t, L_t = aux_t(cov_t, zeros_t[0], _diag(s_t), zeros_t[1], Q_t, a_t, zeros_t[2],
+                          F_t, G_t)
+    # Rotational block: L^zz = diag(m R, 0) + d(prior) - d2(lam^T f)/dz2.
+    xr, wr, lr = x[:, 6:], w[:, 3:], lam[:, 6:]
+    F_r, G_r = jax.vmap(rot_jacobians, (None, 0, 0, 0, None))(params, xr[:-1], u, wr, dt)
+    hess = jax.vmap(rot_costate_hessian, (None, 0, 0, 0, 0, None))(params, xr[:-1], u, wr, lr,
+                                                                    dt)
+    s_r = jnp.concatenate([mR[:, 3:], jnp.zeros_like(mR[:, 3:])], -1)
+    A_r = _diag(s_r).at[:-1].add(-hess[:, :6, :6])
+    D_r = _diag(weights.Q[:, 3:]) - hess[:, 6:, 6:]
+    X_r, W_r, L_r = auxiliary_mhe(jnp.diag(1.0 / weights.P[6:]), jnp.zeros((6, 1)), A_r,
+                                  -hess[:, :6, 6:], D_r, -rhs[:, 6:, None],
+                                  jnp.zeros((N, 3, 1)), F_r, G_r)
+    mu_x = jnp.zeros_like(x).at[:, 6:].set(X_r[..., 0])
+    mu_lam = jnp.zeros_like(lam).at[:, 6:].set(L_r[..., 0])
+    for i in range(3):
+        mu_x = mu_x.at[:, rows_t[i]].set(X_t[i, ..., 0])
+        mu_lam = mu_lam.at[:, rows_t[i]].set(L_t[i, ..., 0])
+    mu_w = jnp.concatenate([W_t[:, :, 0, 0].T, W_r[..., 0]], -1)
+    return mu_x, mu_w, mu_lam
+
+
+def _data_pullback(params, dt, horizon, r11, eps, theta, y, mask, u, xbar, z, mu):
+    """-(dg/dp)^T mu for p = (theta, y, u, xbar): minus the gradient of <dLagr/dz, mu>."""
+    def phi(theta, y, u, xbar):
+        weights = weight_schedule(theta, horizon, r11, eps)
+        window = MHEWindow(y, mask, u, xbar, jnp.zeros((12, theta.shape[0]), y.dtype))
+        lagr = lambda x, w, lam: lagrangian(params, dt, window, weights, x, w, lam)
+        return jax.jvp(lagr, z, mu)[1]
+
+    grads = jax.grad(phi, argnums=(0, 1, 2, 3))(theta, y, u, xbar)
+    return jax.tree.map(jnp.negative, grads)
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3, 4))
+def _solve(dt: float, horizon: int, r11: float, eps: float, iterations: int,
+           params: ModelParams, theta, y, mask, u: TransitionInputs, xbar, x_init, w_init
+           ) -> SolverResult:
+    weights = weight_schedule(theta, horizon, r11, eps)
+    window = MHEWindow(y, mask, u, xbar, jnp.zeros((12, theta.shape[0]), y.dtype))
+    return solve_window(params, dt, window, weights, x_init, w_init, iterations)
+
+
+def _solve_fwd(dt, horizon, r11, eps, iterations, params, theta, y, mask, u, xbar, x_init,
+               w_init):
+    res = _solve(dt, horizon, r11, eps, iterations, params, theta, y, mask, u, xbar, x_init,
+                 w_init)
+    return res, (params, theta, y, mask, u, xbar, x_init, w_init, res.x, res.w, res.lam)
+
+
+def _solve_bwd(dt, horizon, r11, eps, iterations, saved, ct: SolverResult):
+    params, theta, y, mask, u, xbar, x_init, w_init, x, w, lam = saved
+    finite = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(w))
+              & jnp.all(jnp.isfinite(lam)))
+    x_c = jnp.where(finite, ct.x, 0.0)
+    x, w, lam = (jnp.where(finite, a, 0.0) for a in (x, w, lam))
+    weights = weight_schedule(theta, horizon, r11, eps)
+    window = MHEWindow(y, mask, u, xbar, jnp.zeros((12, theta.shape[0]), y.dtype))
+    # theta: the auxiliary MHE's X (prior sensitivity zero, see the module docstring).
+    X = window_sensitivity(params, dt, window, theta, x, w, lam, horizon, r11, eps)
+    theta_c = jnp.einsum("ki,kij->j", x_c, X)
+    # the data: one adjoint solve, then -(dg/dp)^T mu.
+    mu = kkt_adjoint(params, dt, window, weights, x, w, lam, x_c)
+    _, y_c, u_c, xbar_c = _data_pullback(params, dt, horizon, r11, eps, theta, y, mask, u,
+                                         xbar, (x, w, lam), mu)
+    guard = lambda a: jnp.where(finite & jnp.all(jnp.isfinite(a)), a, 0.0)
+    zeros = lambda t: jax.tree.map(jnp.zeros_like, t)
+    return (zeros(params), guard(theta_c), guard(y_c), jnp.zeros_like(mask),
+            jax.tree.map(guard, u_c), guard(xbar_c), jnp.zeros_like(x_init),
+            jnp.zeros_like(w_init))
+
+
+_solve.defvjp(_solve_fwd, _solve_bwd)
+
+
+def solve_mhe(params: ModelParams, dt: float, window: MHEWindow, theta: Float[Array, "25"],
+              x_init: Float[Array, "n1 12"], w_init: Float[Array, "n 6"], *, horizon: int,
+              r11: float, eps: float, iterations: int) -> SolverResult:
+    """`solve_window` with the weights of theta, differentiable in theta, y, u and xbar.
+
+    Forward it is exactly `solve_window(params, dt, window, weight_schedule(theta, ...), ...)`
+    (window.X_bar is not used by the solve); its derivative is the KKT recursion (module
+    docstring), not the iterations'.
+    """
+    return _solve(dt, horizon, r11, eps, iterations, params, theta, window.y, window.mask,
+                  window.u, window.xbar, x_init, w_init)
+
+
+def theta_adjoint(params: ModelParams, dt: float, window: MHEWindow, theta, x, w, lam,
+                  x_cot, *, horizon: int, r11: float, eps: float) -> Float[Array, "25"]:
+    """The theta cotangent by the adjoint route, -mu^T dg/dtheta (a cross-check of the
+    auxiliary MHE's X contraction; the two are the same number at a converged solve)."""
+    weights = weight_schedule(theta, horizon, r11, eps)
+    mu = kkt_adjoint(params, dt, window, weights, x, w, lam, x_cot)
+    return _data_pullback(params, dt, horizon, r11, eps, theta, window.y, window.mask,
+                          window.u, window.xbar, (x, w, lam), mu)[0]
