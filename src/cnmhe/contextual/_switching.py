@@ -35,7 +35,7 @@ from cnmhe.estimation import (
     MHEConfig,
     MHEState,
     WeightMap,
-    measured_features,
+    features_of,
     mhe_init,
     mhe_step,
 )
@@ -126,7 +126,8 @@ class BankEstimator(eqx.Module):
         model = self.best_model[ctx].astype(jnp.int32)
         params = jax.tree.map(lambda p: p[model], self.params)
         net = eqx.combine(params, self.static_net)
-        theta = self.weightmap(net(measured_features(st.mhe, meas)))
+        kind = getattr(net, "features", "paper")
+        theta = self.weightmap(net(features_of(self.cfg, kind, st.mhe, meas)))
         mhe, sol = mhe_step(self.cfg, st.mhe, meas, theta)
         F, tau = sol.x_new[IDF], sol.x_new[IDT]
         if self.recognise_from == "window":

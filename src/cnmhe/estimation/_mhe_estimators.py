@@ -16,7 +16,8 @@ import jax.core
 import jax.numpy as jnp
 
 from cnmhe._types import Array, Float
-from cnmhe.estimation._mhe import MHEConfig, MHEState, measured_features, mhe_init, mhe_step
+from cnmhe.estimation._features import features_of
+from cnmhe.estimation._mhe import MHEConfig, MHEState, mhe_init, mhe_step
 from cnmhe.estimation._mhe_model import IDF, IDT
 from cnmhe.estimation._protocol import DownlinkMeas
 from cnmhe.estimation._weights import WeightMap, check_theta, default_theta
@@ -50,7 +51,8 @@ class FixedWeightMHE(eqx.Module):
 
 
 class NeuroMHE(eqx.Module):
-    """MHE whose weights come from a network of the measured [v_w, omega_b] at every step.
+    """MHE whose weights come from a network of the packet's features at every step (the
+    measured [v_w, omega_b] in the paper; heading-free ones for a `features="heading_free"` net).
 
     Attributes:
         cfg: the MHE configuration.
@@ -71,8 +73,10 @@ class NeuroMHE(eqx.Module):
                              f"cfg.r11 = {self.cfg.r11}")
 
     def theta(self, state: MHEState, meas: DownlinkMeas) -> Float[Array, "25"]:
-        """The weights this packet gets: weightmap(net(measured [v_w, omega_b]))."""
-        return self.weightmap(self.net(measured_features(state, meas)))
+        """The weights this packet gets: weightmap(net(features)), with the network's feature
+        set (its `features` attribute, "paper" when it has none: `_features.py`)."""
+        kind = getattr(self.net, "features", "paper")
+        return self.weightmap(self.net(features_of(self.cfg, kind, state, meas)))
 
     def init(self, x0=None) -> MHEState:
         return mhe_init(self.cfg, x0)

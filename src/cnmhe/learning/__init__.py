@@ -17,7 +17,7 @@ from cnmhe.learning._loss import (
     blend_target,
     chain_rule,
 )
-from cnmhe.learning._nets import ConstantNet, build_net, net_spec
+from cnmhe.learning._nets import ConstantNet, build_net, net_spec, skeleton_from_meta
 from cnmhe.learning._online import LearningNeuroMHE, LearnState
 from cnmhe.learning._optim import ClippedAdam
 from cnmhe.learning._trainer import (
@@ -36,5 +36,6 @@ __all__ = [
     "LearnState", "LearningNeuroMHE", "LossConfig", "LossKind", "PaperLoss", "SupervisedLoss",
     "TrainConfig", "TrainResult", "TrainingSource", "WeightNet", "WindowLoss", "blend_target",
     "build_net", "chain_rule", "latest_checkpoint", "learner", "load_model", "load_net",
-    "model_meta", "net_spec", "read_meta", "save_model", "save_trained", "train",
+    "model_meta", "net_spec", "read_meta", "save_model", "save_trained", "skeleton_from_meta",
+    "train",
 ]

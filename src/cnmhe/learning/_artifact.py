@@ -20,13 +20,12 @@ from pathlib import Path
 from typing import TypeVar
 
 import equinox as eqx
-import jax
 import numpy as np
 
 import cnmhe
 from cnmhe.estimation import WeightMap
 from cnmhe.io import atomic_write_bytes
-from cnmhe.learning._nets import build_net
+from cnmhe.learning._nets import skeleton_from_meta
 
 Net = TypeVar("Net")  # the network type the skeleton builds
 
@@ -136,4 +135,4 @@ def load_model(path: str | Path, skeleton_from_meta: Callable[[dict], Net]) -> t
 def load_net(path: str | Path) -> tuple[object, dict]:
     """(net, meta) of a model file: the network rebuilt from its metadata, then its weights."""
     wm = WeightMap()
-    return load_model(path, lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm))
+    return load_model(path, lambda m: skeleton_from_meta(m, wm))

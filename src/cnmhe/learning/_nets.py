@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.estimation import WeightMap, default_theta
+from cnmhe.estimation import WeightMap, check_theta, default_theta
 from cnmhe.learning._weightnet import WeightNet
 
 
@@ -27,20 +27,33 @@ class ConstantNet(eqx.Module):
         return self.z * jnp.asarray(self.scale)
 
 
-def build_net(kind: str, key, wm: WeightMap, dt: float = 0.02):
-    """A network of `kind` ("weightnet" or "fixed") that starts at the hand-tuned theta."""
-    raw0 = np.asarray(wm.raw(default_theta(dt)))
-    scale = np.maximum(np.abs(raw0), 1.0)
+def build_net(kind: str, key, wm: WeightMap, dt: float = 0.02, *, theta0=None,
+              features: str = "paper"):
+    """A network of `kind` ("weightnet" or "fixed") that starts at theta0 (default the
+    hand-tuned theta), whatever its input; a weightnet reads the feature set `features`.
+
+    The raw-output scale is always that of the hand-tuned theta, so that a model file's
+    skeleton (built without theta0) has the same static fields as the trained network."""
+    raw_hand = np.asarray(wm.raw(default_theta(dt)))
+    scale = np.maximum(np.abs(raw_hand), 1.0)
+    start = default_theta(dt) if theta0 is None else check_theta(theta0)
     if kind == "fixed":
-        return ConstantNet(jnp.asarray(raw0 / scale), tuple(float(x) for x in scale))
+        return ConstantNet(jnp.asarray(wm.raw(start) / scale), tuple(float(x) for x in scale))
     if kind == "weightnet":
-        return WeightNet.scaled(key, default_theta(dt), wm)
+        return WeightNet(key, start, wm, out_scale=scale, features=features)
     raise ValueError(f"unknown network kind {kind!r}; allowed: weightnet, fixed")
 
 
-def net_spec(kind: str) -> dict:
+def skeleton_from_meta(meta: dict, wm: WeightMap, dt: float = 0.02):
+    """The network skeleton a model file's metadata describes (its weights are loaded into it)."""
+    spec = meta["net"]
+    return build_net(spec["kind"], jax.random.key(0), wm, dt,
+                     features=spec.get("features", "paper"))
+
+
+def net_spec(kind: str, features: str = "paper") -> dict:
     """What a model file records to rebuild the network's skeleton."""
     if kind == "fixed":
         return {"kind": "fixed", "outputs": 25}
     return {"kind": "weightnet", "inputs": 6, "hidden": [30, 30], "outputs": 25,
-            "activation": "relu"}
+            "activation": "relu", "features": features}

@@ -24,7 +24,7 @@ from cnmhe.estimation import (
     MHEConfig,
     MHEState,
     WeightMap,
-    measured_features,
+    features_of,
     mhe_init,
     mhe_step_and_sensitivity,
 )
@@ -82,7 +82,8 @@ class LearningNeuroMHE(eqx.Module):
         ring = jnp.concatenate([st.ring[1:], target_now[None]], 0)
         rows = ring[: N + 1]  # ring[N] is `delay` frames old: the newest packet's time
 
-        features = measured_features(st.mhe, meas)
+        kind = getattr(self.static_net, "features", "paper")
+        features = features_of(self.cfg, kind, st.mhe, meas)
 
         def theta_of(params):
             return self.weightmap(eqx.combine(params, self.static_net)(features))

@@ -32,7 +32,7 @@ from cnmhe.estimation import MHEConfig, WeightMap
 from cnmhe.learning._artifact import save_model
 from cnmhe.learning._checkpoint import Progress, latest_checkpoint, load_checkpoint, save_checkpoint
 from cnmhe.learning._loss import LossConfig, WindowLoss
-from cnmhe.learning._nets import build_net, net_spec
+from cnmhe.learning._nets import build_net, net_spec, skeleton_from_meta
 from cnmhe.learning._online import LearningNeuroMHE
 from cnmhe.learning._optim import ClippedAdam
 
@@ -170,7 +170,7 @@ def _start(source: TrainingSource, cfg: TrainConfig, ckdir: Path | None, resume:
             for _ in source.names]
     opt_states = [cfg.optimiser.init(eqx.filter(n, eqx.is_array)) for n in nets]
     if resume and ckdir is not None and latest_checkpoint(ckdir) is not None:
-        skeleton = lambda m: build_net(m["net"]["kind"], jax.random.key(0), wm, source.mhe.dt)
+        skeleton = lambda m: skeleton_from_meta(m, wm, source.mhe.dt)
         return load_checkpoint(ckdir, source.names, cfg.as_dict(), skeleton, opt_states,
                                source.data)
     return Progress(0, nets, opt_states, [[] for _ in nets], [None] * len(nets))

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe._types import Array, Float
-from cnmhe.estimation import WeightMap, check_theta, default_theta
+from cnmhe.estimation import WeightMap, check_features, check_theta, default_theta
 
 N_IN, N_OUT, WIDTH = 6, 25, 30
 
@@ -46,9 +46,11 @@ class WeightNet(eqx.Module):
     layers: tuple[eqx.nn.Linear, eqx.nn.Linear, eqx.nn.Linear]
     in_scale: tuple[float, ...] = eqx.field(static=True)
     out_scale: tuple[float, ...] = eqx.field(static=True)
+    features: str = eqx.field(static=True)
 
     def __init__(self, key, theta0=None, weightmap: WeightMap | None = None,
-                 in_scale=None, out_scale=None, width: int = WIDTH, init_scale: float = 1e-2):
+                 in_scale=None, out_scale=None, width: int = WIDTH, init_scale: float = 1e-2,
+                 features: str = "paper"):
         """Build the network.
 
         Args:
@@ -58,11 +60,15 @@ class WeightNet(eqx.Module):
             in_scale, out_scale: fixed scalings (scalars or arrays of 6 / 25), default 1.
             width: hidden width (30 in the paper).
             init_scale: multiplier of the last layer's initial weights.
+            features: the feature set it reads ("paper": measured [v_w, omega_b];
+                "heading_free": see cnmhe.estimation._features), a static label that the
+                estimators read.
         """
         if not isinstance(width, int) or width < 1:
             raise ValueError(f"WeightNet.width = {width!r} must be a positive integer")
         wm = WeightMap() if weightmap is None else weightmap
         theta0 = default_theta() if theta0 is None else check_theta(theta0)
+        self.features = check_features(features)
         self.in_scale = _as_scale(in_scale, N_IN, "in_scale")
         self.out_scale = _as_scale(out_scale, N_OUT, "out_scale")
         k1, k2, k3 = jax.random.split(key, 3)

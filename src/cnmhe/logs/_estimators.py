@@ -9,7 +9,6 @@ import re
 from importlib import resources
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from cnmhe.dynamics import VehicleParams
@@ -22,7 +21,7 @@ from cnmhe.estimation import (
     WeightMap,
     ZeroEstimator,
 )
-from cnmhe.learning import build_net, load_model, read_meta
+from cnmhe.learning import load_model, read_meta, skeleton_from_meta
 from cnmhe.logs._replay import ESTIMATOR_RATE_HZ, replay_batch, vehicle_for_log
 from cnmhe.logs._replay_logs import pooled, squared_errors
 
@@ -117,7 +116,7 @@ def model_estimator(path: str | Path, vehicle: VehicleParams, exact: bool = Fals
     """
     def skeleton(meta):
         horizon = int(meta.get("weightmap", {}).get("horizon", 10))
-        return build_net(meta["net"]["kind"], jax.random.key(0), WeightMap(horizon=horizon))
+        return skeleton_from_meta(meta, WeightMap(horizon=horizon))
 
     net, meta = load_model(path, skeleton)
     mhe = meta.get("mhe", {})
