@@ -21,6 +21,7 @@ from cnmhe.sim._plant import (
     plant_step,
 )
 from cnmhe.sim._rotor_aero import flapping_moment, rotor_thrust, thrust_change
+from cnmhe.sim._route import ROUTE_FRAMES, route_scenario
 from cnmhe.sim._scenario import (
     FRAME_DT,
     environment_scenario,
@@ -56,4 +57,5 @@ __all__ = [
     "plant_derivative", "plant_output", "plant_step", "rollout", "run_frames", "scenario",
     "sensors_init", "sensors_step", "sim_key", "sim_keys", "simulate", "stack_estimators",
     "stack_scenarios", "training_scenario", "flapping_moment", "rotor_thrust", "thrust_change",
+    "ROUTE_FRAMES", "route_scenario",
 ]

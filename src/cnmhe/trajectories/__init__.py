@@ -18,6 +18,7 @@ from cnmhe.trajectories._library import (
 )
 from cnmhe.trajectories._profile import RampProfile
 from cnmhe.trajectories._reference import Reference
+from cnmhe.trajectories._route import cross
 from cnmhe.trajectories._segments import Figure8, Hold, Move
 from cnmhe.trajectories._trajectory import TRAJECTORIES, Trajectory
 
@@ -25,4 +26,5 @@ __all__ = [
     "DEFAULT_BOUNDS_HI", "DEFAULT_BOUNDS_LO", "MAX_SPEED", "TRAINING_LINE_END",
     "TRAINING_LINE_START", "TRAJECTORIES", "Figure8", "Hold", "Move", "RampProfile", "Reference",
     "Trajectory", "figure8", "hover", "line", "make_trajectory", "square",
+    "cross",
 ]
