@@ -12,6 +12,7 @@ from cnmhe.estimation._ekf import (
     process_noise,
 )
 from cnmhe.estimation._ekf_dist import DisturbanceEKF, DisturbanceEKFConfig, DisturbanceEKFState
+from cnmhe.estimation._features import FEATURE_SETS, check_features, features_of
 from cnmhe.estimation._lowpass import LowPassObserver, LowPassState
 from cnmhe.estimation._mhe import (
     STATUS_BAD_INPUT,
@@ -31,6 +32,7 @@ from cnmhe.estimation._mhe import (
 from cnmhe.estimation._mhe_estimators import FixedWeightMHE, NeuroMHE
 from cnmhe.estimation._mhe_model import IDF, IDT, IV, IW
 from cnmhe.estimation._nav import NavState
+from cnmhe.estimation._oracle import TrueForceOracle
 from cnmhe.estimation._protocol import DisturbanceEstimator, DownlinkMeas, FrameInfo
 from cnmhe.estimation._scale import REF_INERTIA, REF_MASS, disturbance_scales, theta_scale
 from cnmhe.estimation._weights import (
@@ -44,6 +46,7 @@ from cnmhe.estimation._weights import (
 from cnmhe.estimation._zero import ZeroEstimator
 
 __all__ = [
+    "FEATURE_SETS", "check_features", "features_of",
     "REF_INERTIA", "REF_MASS", "LowPassObserver", "LowPassState", "disturbance_scales",
     "theta_scale",
     "STATUS_BAD_INPUT", "STATUS_NONFINITE", "STATUS_NOT_CONVERGED", "STATUS_OK",
@@ -55,4 +58,5 @@ __all__ = [
     "ekf_update", "measured_features", "mhe_carry_sensitivity", "mhe_init", "mhe_sensitivity",
     "mhe_step", "mhe_step_and_sensitivity", "process_noise", "theta_from_raw",
     "weight_schedule",
+    "TrueForceOracle",
 ]
