@@ -80,10 +80,12 @@ def test_loss_config_builds_each_kind_with_its_scales():
     np.testing.assert_allclose(built["supervised"].W, [2500.0] * 3 + [1e10] * 3)
     np.testing.assert_allclose(built["force"].W, [2500.0] * 3 + [0.0] * 3)
     np.testing.assert_allclose(built["paper"].W, [400.0] * 3 + [4.0] * 3)
-    assert LossConfig().kind == "supervised"  # the command line's default
+    assert LossConfig().kind == "closed_loop"  # the command line's default
+    with pytest.raises(ValueError, match="closed-loop loss is not a window loss"):
+        LossConfig().as_loss()
     # value objects: equal settings are equal and hash alike (static fields of a compiled step)
-    assert LossConfig().as_loss() == SupervisedLoss() and hash(LossConfig().as_loss()) == hash(
-        SupervisedLoss())
+    sup = LossConfig(kind="supervised").as_loss()
+    assert sup == SupervisedLoss() and hash(sup) == hash(SupervisedLoss())
     with pytest.raises(ValueError, match="LossConfig.kind = 'position'"):
         LossConfig(kind="position")
     with pytest.raises(ValueError, match="BlendLoss.blend = 1.5"):
@@ -130,7 +132,7 @@ def test_chain_rule_matches_autodiff_through_the_solver(problem):
     @eqx.filter_jit
     def eq9(net, xhat, X):  # what LearningNeuroMHE.update runs: a VJP through the network
         _, vjp = eqx.filter_vjp(lambda n: WM(n(features)), net)
-        return chain_rule(LOSS, xhat, rows, win.y, X, vjp)
+        return chain_rule(LOSS, xhat, rows, win.y, X, vjp, decouple=False)
 
     L, _, grads = eq9(net, sol.x, X)
     L_ref, grads_ref = end_to_end_grad(net, win, features, rows, sol.x, sol.w)
@@ -142,3 +144,22 @@ def test_chain_rule_matches_autodiff_through_the_solver(problem):
         scale = float(jnp.max(jnp.abs(g_ref)))
         assert scale > 0
         np.testing.assert_allclose(g, g_ref, atol=1e-6 * scale)
+
+
+def test_decoupled_chain_rule_keeps_torque_rows_off_the_shared_factors(problem):
+    """With decouple (the trainer's default) dL/dgamma comes from the force chains alone; every
+    other column is the plain Eq. 9's."""
+    _, win, net, features, rows = problem
+    theta = WM(net(features))
+    sol = solve(win, theta, jnp.tile(win.xbar, (N + 1, 1)), jnp.zeros((N, 6)))
+    X = sensitivity(win, theta, sol.x, sol.w, sol.lam)
+    _, vjp = eqx.filter_vjp(lambda n: WM(n(features)), net)
+    plain = chain_rule(LOSS, sol.x, rows, win.y, X, vjp, decouple=False).dL_dtheta
+    dec = chain_rule(LOSS, sol.x, rows, win.y, X, vjp).dL_dtheta
+    _, dL_dx = jax.value_and_grad(LOSS)(sol.x, rows, win.y)
+    force_only = jnp.einsum("ki,kij->j", dL_dx[:, :6], X[:, :6])
+    others = np.setdiff1d(np.arange(25), [12, 18])
+    dec, plain, force_only = (np.asarray(a) for a in (dec, plain, force_only))
+    np.testing.assert_allclose(dec[others], plain[others], rtol=1e-13, atol=0)
+    np.testing.assert_allclose(dec[[12, 18]], force_only[[12, 18]], rtol=1e-13, atol=1e-300)
+    assert abs(float(plain[12] - dec[12])) > 1e-9 * abs(float(plain[12]))  # torque rows did count

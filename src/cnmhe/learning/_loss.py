@@ -34,10 +34,14 @@ import numpy as np
 
 from cnmhe._types import Array, Float
 
-LossKind = Literal["paper", "blend", "supervised", "force"]
-LOSS_KINDS: tuple[str, ...] = ("paper", "blend", "supervised", "force")
+LossKind = Literal["closed_loop", "paper", "blend", "supervised", "force"]
+LOSS_KINDS: tuple[str, ...] = ("closed_loop", "paper", "blend", "supervised", "force")
+# Losses of the estimator's own window (Eq. 8 and its variants), learned online per frame; the
+# closed-loop loss is the tracking error of re-flown windows of the loop (cnmhe.sim._windows).
+WINDOW_LOSS_KINDS: tuple[str, ...] = ("paper", "blend", "supervised", "force")
 KINEMATIC = (0, 1, 2, 6, 7, 8)  # v_w, omega_b
 DISTURBANCE = (3, 4, 5, 9, 10, 11)  # d_f, d_t
+SHARED_FACTORS = (12, 18)  # gamma_r, gamma_q: shared by the force and torque blocks
 
 
 def _check_scales(owner: object, *names: str) -> None:
@@ -165,24 +169,38 @@ class ForceLoss(WindowLoss):
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Which loss a training run uses, and the scales of W (m/s, rad/s, N, N m)."""
+    """Which loss a training run uses, and its scales (m/s, rad/s, N, N m; s).
 
-    kind: LossKind = "supervised"
+    "closed_loop" (the default) is the tracking error of windows of the closed loop,
+    1/T sum |p - r|^2 + tau_v^2 |v - v_ref|^2 (m^2), differentiated through the whole loop
+    (cnmhe.sim._windows); the other kinds are the estimator's window losses above.
+    """
+
+    kind: LossKind = "closed_loop"
     v_scale: float = 0.05
     omega_scale: float = 0.5
     force_scale: float = 0.01
     torque_scale: float = 1e-5
     blend: float = 0.6
+    tau_v: float = 0.1
 
     def __post_init__(self):
         if self.kind not in LOSS_KINDS:
             raise ValueError(f"LossConfig.kind = {self.kind!r}; allowed: {LOSS_KINDS}")
-        _check_scales(self, "v_scale", "omega_scale", "force_scale", "torque_scale")
+        _check_scales(self, "v_scale", "omega_scale", "force_scale", "torque_scale", "tau_v")
         if not 0.0 <= self.blend <= 1.0:
             raise ValueError(f"LossConfig.blend = {self.blend!r} must lie in [0, 1]")
 
+    @property
+    def closed_loop(self) -> bool:
+        return self.kind == "closed_loop"
+
     def as_loss(self) -> WindowLoss:
-        """The loss object of this kind with these scales."""
+        """The window loss object of this kind with these scales (not for "closed_loop": that
+        loss is the loop's, computed by the closed-loop training source)."""
+        if self.kind == "closed_loop":
+            raise ValueError("the closed-loop loss is not a window loss of the estimator: train "
+                             "it through the closed-loop source (cnmhe.experiments)")
         if self.kind == "paper":
             return PaperLoss(self.v_scale, self.omega_scale)
         if self.kind == "blend":
@@ -203,8 +221,15 @@ class Eq9(NamedTuple):
 
 def chain_rule(loss: WindowLoss, xhat: Float[Array, "n1 12"], rows: Float[Array, "n1 6"],
                y: Float[Array, "n1 6"], X: Float[Array, "n1 12 25"],
-               theta_vjp: Callable) -> Eq9:
+               theta_vjp: Callable, decouple: bool = True) -> Eq9:
     """Eq. 9: dL/dvarpi = (dL/dxhat . X) . dtheta/dvarpi for one MHE step.
+
+    The forgetting factors gamma_r, gamma_q (theta[12], theta[18]) are shared by the force and
+    torque blocks. With `decouple` (the default) the rotational rows of the loss (omega, d_t)
+    do not reach them: only the force chains steer the shared factors, so that a torque term
+    (23 times the force term of the supervised loss at the hand-tuned weights) cannot tune the
+    force estimate's memory for the torque. The rotational block still learns its own P, R and
+    Q. decouple=False is the plain Eq. 9 (the tests compare it with autodiff).
 
     Args:
         loss: the window loss (Eq. 8).
@@ -215,6 +240,8 @@ def chain_rule(loss: WindowLoss, xhat: Float[Array, "n1 12"], rows: Float[Array,
             `eqx.filter_vjp`), taken where the step's theta was computed.
     """
     L, dL_dx = jax.value_and_grad(loss)(xhat, rows, y)
+    if decouple:
+        X = X.at[:, 6:, jnp.array(SHARED_FACTORS)].set(0.0)
     dL_dtheta = jnp.einsum("ki,kij->j", dL_dx, X)
     (grads,) = theta_vjp(dL_dtheta)
     return Eq9(L, dL_dtheta, grads)
