@@ -13,7 +13,9 @@ Keys: solve_grad_ms_single, estimator_steps_per_s_batched, train_step_ms_single,
 solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop runs it), plus every row
 of the table. The windows come from a synthetic flight
 of the MHE's own model (hover with sinusoidal rates, noisy measurements), so that every solve
-is a realistic warm-started one.
+is a realistic warm-started one. With --closed-loop: the closed-loop training update of one
+context (`closed_loop` in the JSON: seconds per update, ms per 2 s window) and, with --cl-train,
+one context trained end to end.
 """
 
 from __future__ import annotations
@@ -41,8 +43,10 @@ from cnmhe.estimation import (
     mhe_step_and_sensitivity,
 )
 from cnmhe.estimation._mhe_model import ModelParams, TransitionInputs, step
-from cnmhe.learning import TrainConfig, build_net, learner
+from cnmhe.experiments import ClosedLoopTraining, train_closed_loop
+from cnmhe.learning import LossConfig, TrainConfig, build_net, learner
 from cnmhe.runtime import shard_batch
+from cnmhe.world import default_lab
 
 cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
@@ -85,6 +89,40 @@ def timed(fn, *args, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
+def closed_loop_rows(repeats: int, train_one: bool) -> dict:
+    """Time the closed-loop training update of one context (tailwind_high's route, the default
+    2 s windows) and, with `train_one`, one context trained end to end (fixed theta, then the
+    network, compiles included)."""
+    lab = default_lab()
+    ctx = lab.context_by_name("tailwind_high")
+    cfg = TrainConfig(net="fixed")
+    src = ClosedLoopTraining([ctx], cfg, lab)
+    nets = [build_net("fixed", jax.random.key(0), WeightMap(), src.mhe.dt)]
+    opts = [cfg.optimiser.init(eqx.filter(nets[0], eqx.is_array))]
+    t0 = time.perf_counter()
+    src.run(0, nets, opts)
+    first = time.perf_counter() - t0
+    times = []
+    for s in range(repeats):
+        t0 = time.perf_counter()
+        src.run(s, nets, opts)
+        times.append(time.perf_counter() - t0)
+    update = statistics.median(times)
+    out = {"update_s": update, "windows": src.n_windows, "window_frames": src.frames,
+           "per_window_ms": 1e3 * update / src.n_windows, "first_update_s": first}
+    print(f"closed-loop update, one context: {update:.2f} s for {src.n_windows} windows of "
+          f"{src.frames * src.loop.frame_dt:.0f} s ({out['per_window_ms']:.0f} ms per window; "
+          f"the first, compiling, {first:.0f} s)")
+    if train_one:
+        t0 = time.perf_counter()
+        res, starts = train_closed_loop([ctx], TrainConfig(), lab=lab)
+        out["one_context_trained_s"] = time.perf_counter() - t0
+        out["episodes"] = {"fixed": len(starts[0].curve), "network": len(res[0].curve)}
+        print(f"one context trained (fixed theta, then the network; compiles included): "
+              f"{out['one_context_trained_s']:.0f} s, episodes {out['episodes']}")
+    return out
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--horizon", type=int, default=10, help="N (the window has N + 1 samples)")
@@ -95,6 +133,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", type=Path, default=None, help="write the summary here")
     ap.add_argument("--quick", action="store_true", help="single calls only (no lax.scan or "
                                                          "batched rows): a smoke run")
+    ap.add_argument("--closed-loop", action="store_true",
+                    help="also time the closed-loop training step (one context's route: a "
+                         "forward flight, its 2 s windows re-flown in reverse mode, one Adam "
+                         "step) and, with --cl-train, one context trained end to end")
+    ap.add_argument("--cl-train", action="store_true", help="with --closed-loop: train "
+                                                            "tailwind_high (both stages)")
     args = ap.parse_args(argv)
     if args.horizon < 1 or args.batch < 1 or args.repeats < 1:
         ap.error("--horizon, --batch and --repeats must be positive")
@@ -102,8 +146,8 @@ def main(argv=None) -> dict:
     cfg = MHEConfig(horizon=args.horizon, iterations=args.iterations, tol=args.tol)
     wm = WeightMap(horizon=cfg.horizon, r11=cfg.r11)
     theta = jnp.asarray(default_theta(cfg.dt))
-    # The learning NeuroMHE as training builds it (TrainConfig's loss, optimiser and network).
-    train_cfg = TrainConfig(horizon=cfg.horizon)
+    # The learning NeuroMHE as training builds it for a window loss (the supervised one).
+    train_cfg = TrainConfig(horizon=cfg.horizon, loss=LossConfig(kind="supervised"))
     net = build_net(train_cfg.net, jax.random.key(train_cfg.init_seed), wm, cfg.dt)
     est = learner(train_cfg, cfg, train_cfg.loss.as_loss(), net,
                   train_cfg.optimiser.init(eqx.filter(net, eqx.is_array)), delay=1)
@@ -182,6 +226,8 @@ def main(argv=None) -> dict:
         "horizon": cfg.horizon, "iterations": cfg.iterations, "tol": cfg.tol, "batch": B,
         "rows": rows,
     }
+    if args.closed_loop:
+        summary["closed_loop"] = closed_loop_rows(max(2, min(args.repeats, 5)), args.cl_train)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.json.with_suffix(args.json.suffix + ".tmp")

@@ -25,11 +25,12 @@ def _default(command, option: str):
 def test_train_and_select_defaults_are_the_training_configurations():
     cfg = TrainConfig()
     for command in (_models.train_command, _models.select_command):
-        assert _default(command, "loss") == cfg.loss.kind == "supervised"
+        # None: the closed loop in the simulator (the configuration's), the force loss on logs
+        assert _default(command, "loss") is None and cfg.loss.kind == "closed_loop"
         assert _default(command, "episodes") == cfg.max_episodes
         assert _default(command, "samples") == cfg.samples
     assert _default(_models.train_command, "net") == cfg.net
-    assert _default(_models.train_command, "lr") == cfg.lr
+    assert _default(_models.train_command, "lr") is None and cfg.lr is None  # the loss's rate
 
 
 def test_every_string_choice_of_the_cli_is_typed():

@@ -22,7 +22,7 @@ from cnmhe.cli import app
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
-TRAIN = ["--episodes", "1", "--samples", "1"]
+TRAIN = ["--episodes", "1", "--samples", "1", "--windows", "2"]
 SMALL_BANK = [*TRAIN, "--seeds", "1", "--executor", "serial"]
 
 # README line (as written, comment dropped) -> options appended to make it small

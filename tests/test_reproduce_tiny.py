@@ -16,7 +16,7 @@ from cnmhe.experiments._reproduce import METHODS, reproduce
 from test_readme_commands import REPRODUCE, SMALL, readme_commands
 
 TINY = dict(quick=True, seeds=2, executor="serial", contexts=["no_wind", "headwind_high"],
-            envs=[3], trajectories=["square"], episodes=1, samples=1, budget=2,
+            envs=[3], trajectories=["square"], episodes=1, samples=1, windows=2, budget=2,
             say=lambda msg: None)
 
 
@@ -45,7 +45,7 @@ def test_the_readme_line_is_the_tiny_configuration():
     assert [int(value("--envs"))] == TINY["envs"] and [value("--trajectories")] == \
         TINY["trajectories"]
     assert "--quick" in opts and value("--executor") == TINY["executor"]
-    for key in ("seeds", "episodes", "samples", "budget"):
+    for key in ("seeds", "episodes", "samples", "windows", "budget"):
         assert int(value(f"--{key}")) == TINY[key]
 
 

@@ -53,7 +53,8 @@ class Scripted:
         return {"script": i, "training": {"source": "script"}}
 
 
-CFG = TrainConfig(net="fixed", max_episodes=6, min_episodes=2, tol=1e-3)
+SUPERVISED = LossConfig(kind="supervised")
+CFG = TrainConfig(net="fixed", max_episodes=6, min_episodes=2, tol=1e-3, loss=SUPERVISED)
 FLAT_AT_3 = lambda t: 10.0 - t if t < 3 else 1.0  # converges at episode 4
 MOVING = lambda t: 10.0 / t  # never within tol
 
@@ -115,14 +116,48 @@ def test_progress_counts_samples_and_meta_follows_the_mhe():
 
 
 def test_default_loss_is_the_command_lines():
-    assert TrainConfig().loss == LossConfig(kind="supervised")
+    assert TrainConfig().loss == LossConfig(kind="closed_loop")
+    assert TrainConfig().stop_rule == "held_out" and CFG.stop_rule == "loss_change"
+    # the rates: the paper's for the window losses, the measured ones for the closed loop
+    assert CFG.rate == 1e-4 and TrainConfig().rate == 0.01
+    assert TrainConfig(net="fixed").rate == 0.05 and TrainConfig(lr=3e-3).rate == 3e-3
+
+
+class HeldOut(Scripted):
+    """A scripted source with held-out flights: model i's held-out loss after t steps."""
+
+    def __init__(self, losses, held):
+        super().__init__(losses)
+        self.held = held
+
+    def held_out(self, nets):
+        return np.array([h(self.steps(n)) for h, n in zip(self.held, nets, strict=True)])
+
+
+def test_held_out_rule_stops_at_the_first_rise_and_keeps_the_network_before_it():
+    """Model 0's held-out loss falls for 3 episodes then rises: it keeps episode 3's network;
+    model 1's rises at once: it keeps its start; model 2's falls to the cap."""
+    cfg = dataclasses.replace(CFG, loss=LossConfig(), max_episodes=6)
+    dip = lambda t: [5.0, 4.0, 3.0, 2.0, 2.5, 1.0, 0.5][t]
+    res = train(HeldOut([MOVING] * 3, [dip, lambda t: 5.0 + t, lambda t: 5.0 - 0.1 * t]), cfg)
+    src = Scripted([MOVING])
+    assert [src.steps(r.net) for r in res] == [3, 0, 6]
+    assert [r.converged for r in res] == [True, True, False]
+    assert [len(r.curve) for r in res] == [4, 1, 6]
+    assert res[0].curve[0]["held_out_before"] == 5.0
+    assert [c["held_out"] for c in res[0].curve] == [4.0, 3.0, 2.0, 2.5]
+    assert res[0].curve[-1]["kept"] == 3 and res[1].curve[-1]["kept"] == 0
+    assert "kept" not in res[2].curve[-1]
+    with pytest.raises(ValueError, match="needs a source with held-out flights"):
+        train(Scripted([MOVING]), cfg)
 
 
 def test_equal_optimiser_settings_share_one_compile():
     """The optimiser is a static field of the learning estimator: two trainings with equal
     settings (separate objects) must not trace the compiled step again."""
-    assert ClippedAdam(1e-4, 1.0) == TrainConfig().optimiser
-    assert hash(ClippedAdam(1e-4, 1.0)) == hash(TrainConfig().optimiser)
+    sup = TrainConfig(loss=SUPERVISED)
+    assert ClippedAdam(1e-4, 1.0) == sup.optimiser
+    assert hash(ClippedAdam(1e-4, 1.0)) == hash(sup.optimiser)
     traces = []
     listen = lambda event, *a, **k: traces.append(event) if "jaxpr_trace" in event else None
     mhe = MHEConfig(horizon=10)
@@ -137,12 +172,12 @@ def test_equal_optimiser_settings_share_one_compile():
         state = cfg.optimiser.init(eqx.filter(net, eqx.is_array))
         return first_step(learner(cfg, mhe, cfg.loss.as_loss(), net, state, delay=1))
 
-    run(TrainConfig())  # compiled here
+    run(TrainConfig(loss=SUPERVISED))  # compiled here
     jax.monitoring.register_event_duration_secs_listener(listen)
     try:
-        run(TrainConfig())  # a new config, optimiser and loss object: the same values
+        run(TrainConfig(loss=SUPERVISED))  # a new config, optimiser and loss: the same values
         assert traces == []
-        run(TrainConfig(lr=1e-3))  # another value: a new program
+        run(TrainConfig(loss=SUPERVISED, lr=1e-3))  # another value: a new program
         assert len(traces) >= 1
     finally:
         jax.monitoring.unregister_event_duration_listener(listen)

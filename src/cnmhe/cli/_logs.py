@@ -235,7 +235,10 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=No
     return ls
 
 
-def _log_config(episodes: int, net: str, lr: float, loss: LossKind) -> TrainConfig:
+def _log_config(episodes: int, net: str, lr: float | None, loss: LossKind | None
+                ) -> TrainConfig:
+    loss = loss or "force"  # the logs' default: they cannot close a loop
+    lr = 1e-4 if lr is None else lr
 
     try:
         cfg = default_log_config(episodes, net, lr)
@@ -249,7 +252,8 @@ def _mN(v) -> str:
 
 
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
-                          lr: float, holdout: int, loss: LossKind, config=None) -> None:
+                          lr: float | None, holdout: int, loss: LossKind | None,
+                          config=None) -> None:
     """`cnmhe train --logs DIR --context NAME` (`config`: validation settings and limits)."""
     ls = _load_set(folder, holdout, config=config)
     cfg = _log_config(episodes, net, lr, loss)
@@ -277,11 +281,12 @@ def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: in
 
 
 def select_from_log_folder(folder: Path, budget: int, out: Path, *, episodes: int,
-                           holdout: int, selection, loss: LossKind, contexts: str | None,
+                           holdout: int, selection, loss: LossKind | None,
+                           contexts: str | None,
                            config=None) -> None:
     """`cnmhe select --logs DIR --budget K` (`config`: validation settings and limits)."""
     ls = _load_set(folder, holdout, contexts, config)
-    cfg = _log_config(episodes, "weightnet", TrainConfig().lr, loss)
+    cfg = _log_config(episodes, "weightnet", None, loss)
     t0 = time.perf_counter()
     with _progress() as bar:
         task = bar.add_task("selecting", total=None)

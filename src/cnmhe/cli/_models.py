@@ -15,7 +15,17 @@ from cnmhe.cli._logs import (
     select_from_log_folder,
     train_from_log_folder,
 )
-from cnmhe.cli._options import AlphaMode, Executor, Loss, Net, Selector, lab_option, read_lab
+from cnmhe.cli._options import (
+    AlphaMode,
+    Executor,
+    Features,
+    Loss,
+    Net,
+    Selector,
+    Start,
+    lab_option,
+    read_lab,
+)
 from cnmhe.cli._outdir import check_output_folder
 from cnmhe.cli._outdir import claim as _claim
 from cnmhe.cli._tables import print_table
@@ -26,7 +36,7 @@ from cnmhe.contextual import (
     load_bank,
     plot_table,
 )
-from cnmhe.experiments import SimSource, train_contexts
+from cnmhe.experiments import SimSource, format_diagnostics, train_contexts, training_summary
 from cnmhe.learning import LossConfig, TrainConfig, save_trained
 from cnmhe.report import plot_training_curve
 from cnmhe.world import CONTEXT_NAMES
@@ -34,16 +44,27 @@ from cnmhe.world import CONTEXT_NAMES
 _DEFAULT = TrainConfig()  # the CLI's defaults are the configuration's
 
 
-def _train_config(loss: Loss, episodes: int, samples: int, net: Net,
-                  lr: float = _DEFAULT.lr) -> TrainConfig:
+def _train_config(loss: Loss | None, episodes: int, samples: int, net: Net,
+                  lr: float | None = None, features: Features = Features.heading_free,
+                  start: Start = Start.fixed, windows: int | None = None) -> TrainConfig:
     """The TrainConfig of the CLI's options; a bad value is named by its option."""
     for flag, value in (("--episodes", episodes), ("--samples", samples)):
         if value < 1:
             raise ValueError(f"{flag} must be >= 1, got {value}")
-    if not lr > 0:
+    if lr is not None and not lr > 0:
         raise ValueError(f"--lr must be > 0, got {lr}")
+    if windows is not None and windows < 1:
+        raise ValueError(f"--windows must be >= 1, got {windows}")
+    kind = (loss or Loss.closed_loop).value
     return TrainConfig(max_episodes=episodes, samples=samples, net=net.value, lr=lr,
-                       loss=LossConfig(kind=loss.value))
+                       loss=LossConfig(kind=kind), features=features.value, start=start.value,
+                       windows=windows)
+
+
+_LOSS_HELP = ("closed_loop (the default: the tracking error of re-flown 2 s windows of the "
+              "closed loop, exact gradient), paper (Eq. 8 vs reference), blend (0.6 ref + 0.4 "
+              "measurement), supervised (true force and torque) or force (force only); with "
+              "--logs the force loss is the default and closed_loop is refused")
 
 
 @app.command("train")
@@ -52,11 +73,7 @@ def train_command(
                                           "trains every context at once"),
     out: Path = typer.Option(Path("runs/bank"), help="bank folder: models go to OUT/models"),
     resume: bool = typer.Option(False, help="continue from OUT/checkpoints"),
-    loss: Loss = typer.Option(_DEFAULT.loss.kind, help="paper (Eq. 8 vs reference), blend (0.6 "
-                                                       "ref + 0.4 measurement), supervised (true "
-                                                       "force and torque; on logs the force "
-                                                       "against the log's reference force) or "
-                                                       "force (force only)"),
+    loss: Loss = typer.Option(None, help=_LOSS_HELP, show_default=False),
     episodes: int = typer.Option(_DEFAULT.max_episodes, help="most episodes (each = the "
                                                              "context's flights, or with --logs "
                                                              "one pass over its training logs)"),
@@ -65,7 +82,19 @@ def train_command(
     logs: Path = typer.Option(None, help="train from the flight logs in this folder (the logs "
                                          "labelled --context) instead of the simulator"),
     holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
-    lr: float = typer.Option(_DEFAULT.lr, help="Adam learning rate (paper 1e-4)"),
+    lr: float = typer.Option(None, help="Adam learning rate (default: the paper's 1e-4 for the "
+                                        "window losses and logs; 0.05 for a fixed theta and "
+                                        "0.01 for a network with the closed-loop loss)",
+                             show_default=False),
+    features: Features = typer.Option(Features.heading_free, help="a weightnet's inputs: "
+                                      "heading_free (speeds, |omega|, force estimate, "
+                                      "innovation) or paper (measured v_w, omega_b)"),
+    start: Start = typer.Option(Start.fixed, help="closed loop: a weightnet starts at a fixed "
+                                                   "theta trained first (fixed) or at the "
+                                                   "hand-tuned one (hand)"),
+    windows: int = typer.Option(None, help="closed loop: train on the first N 2 s windows of "
+                                           "each route only (a quick trial; default the whole "
+                                           "route)", show_default=False),
     max_log_rows: int = max_log_rows_option(),
     max_log_mb: float = max_log_mb_option(),
     lab: Path = lab_option(),
@@ -80,16 +109,18 @@ def train_command(
     if logs is not None:
         with _claim(out, "update"):
             train_from_log_folder(logs, context, out, episodes=episodes, net=net.value, lr=lr,
-                                  holdout=holdout, loss=loss.value,
+                                  holdout=holdout, loss=None if loss is None else loss.value,
                                   config=log_limits(max_log_rows, max_log_mb))
         return
     try:
         lab_ = read_lab(lab)
         names = list(CONTEXT_NAMES) if context == "all" else [lab_.context_by_name(context).name]
-        cfg = _train_config(loss, episodes, samples, net, lr)
+        cfg = _train_config(loss, episodes, samples, net, lr, features, start, windows)
     except ValueError as exc:
         _fail(str(exc))
     total = cfg.max_episodes * cfg.samples
+    if cfg.loss.closed_loop and cfg.net == "weightnet" and cfg.start == "fixed":
+        total *= 2  # the fixed theta first, then the network
     with _claim(out, "update"), _progress() as bar:
         task = bar.add_task(f"training {', '.join(names)} (first flight compiles)", total=total)
         try:
@@ -101,11 +132,14 @@ def train_command(
             _fail(str(exc))
         for name, r in results.items():
             path = save_trained(out / "models" / f"{name}.cnmhe", r)
+            if r.start is not None:
+                fixed = save_trained(out / "models" / "fixed" / f"{name}.cnmhe", r.start)
+                console.print(f"{name} fixed theta (the network's start): "
+                              f"{training_summary(r.start)}; wrote {fixed}")
             plot_training_curve(r.curve, out / "models" / f"{name}.curve.png", title=name)
-            last = r.curve[-1]["mean_loss"]
-            console.print(f"{name}: {len(r.curve)} episodes, final mean loss {last:.4g}, "
-                          f"{'converged' if r.converged else 'episode cap reached'}; wrote "
-                          f"{path}")
+            console.print(f"{name}: {training_summary(r)}; wrote {path}")
+            if "diagnostics" in r.meta:
+                console.print(f"  {format_diagnostics(r.meta['diagnostics'])}")
 
 
 def _selection_config(selector: Selector | None, alpha: AlphaMode | None,
@@ -131,10 +165,14 @@ def select_command(
     full: bool = typer.Option(False, help="train every context (for OneContext and "
                                           "FullContext) and choose K from the full table"),
     seeds: int = typer.Option(2, help="validation seeds per cell of V"),
-    loss: Loss = typer.Option(_DEFAULT.loss.kind, help="training loss (see `cnmhe train`)"),
+    loss: Loss = typer.Option(None, help="training loss (see `cnmhe train`; default "
+                                         "closed_loop, with --logs force)", show_default=False),
     episodes: int = typer.Option(_DEFAULT.max_episodes, help="most training episodes per "
                                                              "context"),
     samples: int = typer.Option(_DEFAULT.samples, help="training flights per episode"),
+    windows: int = typer.Option(None, help="closed loop: train on the first N 2 s windows of "
+                                           "each route (a trial; default the whole route)",
+                                show_default=False),
     beta: float = typer.Option(1.0, help="exploration weight of Eq. 7 (paper 1.0)"),
     selector: Selector = typer.Option(None, help="paper (Eq. 7, alpha 1e-3), fitted (Eq. 7, "
                                                  "alpha fitted to the rows of V; the default) or "
@@ -162,7 +200,8 @@ def select_command(
     if logs is not None:
         with _claim(out, "update"):
             select_from_log_folder(logs, budget, out, episodes=episodes, holdout=holdout,
-                                   selection=sel, loss=loss.value, contexts=contexts,
+                                   selection=sel, loss=None if loss is None else loss.value,
+                                   contexts=contexts,
                                    config=log_limits(max_log_rows, max_log_mb))
         return
     try:
@@ -173,7 +212,7 @@ def select_command(
         if not 1 <= budget <= len(names):
             raise ValueError(f"--budget {budget} must lie in 1..{len(names)} (the number of "
                              "contexts)")
-        cfg = _train_config(loss, episodes, samples, Net.weightnet)
+        cfg = _train_config(loss, episodes, samples, Net.weightnet, windows=windows)
         source = SimSource(names, train=cfg, seeds=seeds, executor=executor.value,
                            workers=workers, lab=lab_)
     except ValueError as exc:

@@ -15,10 +15,25 @@ from cnmhe.world import BUILTIN_LABS, Lab, builtin_lab, default_lab, load_lab
 class Loss(StrEnum):
     """Training loss (`cnmhe.learning.LOSS_KINDS`)."""
 
+    closed_loop = "closed_loop"
     paper = "paper"
     blend = "blend"
     supervised = "supervised"
     force = "force"
+
+
+class Features(StrEnum):
+    """A weight network's inputs (`cnmhe.estimation.FEATURE_SETS`)."""
+
+    heading_free = "heading_free"
+    paper = "paper"
+
+
+class Start(StrEnum):
+    """Where a closed-loop weight network starts (`cnmhe.learning.STARTS`)."""
+
+    fixed = "fixed"
+    hand = "hand"
 
 
 class Net(StrEnum):

@@ -232,6 +232,9 @@ def reproduce_command(
                                                 "square, figure8)"),
     episodes: int = typer.Option(None, help="most training episodes (default 20, quick 3)"),
     samples: int = typer.Option(None, help="training flights per episode (default 5, quick 2)"),
+    windows: int = typer.Option(None, help="closed-loop training on the first N 2 s windows "
+                                           "of each route only (a trial run; default the whole "
+                                           "route)"),
     budget: int = typer.Option(3, help="K of the contextual bank (the paper's 3)"),
     lab: Path = LAB,
 ):
@@ -254,7 +257,8 @@ def reproduce_command(
             bad = [t for t in overrides["trajectories"] if t not in ("hover", "square", "figure8")]
             if bad:
                 raise ValueError(f"--trajectories {bad[0]!r}; allowed: hover, square, figure8")
-        for flag, value in (("episodes", episodes), ("samples", samples)):
+        for flag, value in (("episodes", episodes), ("samples", samples),
+                            ("windows", windows)):
             if value is not None:
                 if value < 1:
                     raise ValueError(f"--{flag} must be >= 1, got {value}")

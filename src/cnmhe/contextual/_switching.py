@@ -100,7 +100,10 @@ class BankEstimator(eqx.Module):
         if len(statics) != 1:
             raise ValueError("every network of a bank must have the same architecture")
         stacked = jax.tree.map(lambda *xs: jnp.stack(xs), *[p[0] for p in parts])
-        cfg = cfg or MHEConfig()
+        # Deployed, never differentiated: the deployed solver setting. With the gradient's tight
+        # tolerance more steps of a turbulent flight are flagged unconverged and hold the last
+        # estimate (tailwind_high route, hand-tuned theta, 4 flights: 0.204 vs 0.190 m RMS).
+        cfg = cfg or MHEConfig.deployed()
         if mode not in MODES:
             raise ValueError(f"BankEstimator mode = {mode!r}; allowed: {MODES}")
         return cls(cfg, weightmap or WeightMap(horizon=cfg.horizon), stacked, parts[0][1],

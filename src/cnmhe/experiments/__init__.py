@@ -2,6 +2,8 @@
 grid, bank building with the simulator as the source, and the reproduction of the paper's
 evaluation."""
 
+from cnmhe.experiments._bands import band_rms, estimate_lag, force_diagnostics, format_diagnostics
+from cnmhe.experiments._cltrain import ClosedLoopTraining, train_closed_loop
 from cnmhe.experiments._fly import fly as fly_one
 from cnmhe.experiments._fly import fly_batch, link_metrics, loop_config, write_flight
 from cnmhe.experiments._grid import evaluate as evaluate_grid
@@ -21,7 +23,13 @@ from cnmhe.experiments._seeds import (
     val_seed,
 )
 from cnmhe.experiments._simsource import SimSource
-from cnmhe.experiments._simtrain import TRAIN_FRAMES, SimTraining, train_context, train_contexts
+from cnmhe.experiments._simtrain import (
+    TRAIN_FRAMES,
+    SimTraining,
+    train_context,
+    train_contexts,
+    training_summary,
+)
 
 __all__ = [
     "BANK_METHODS", "EVAL_SEED_BASE", "METHODS", "TRAIN_FRAMES", "TRAIN_SEED_BASE",
@@ -30,5 +38,6 @@ __all__ = [
     "flight_metrics", "fly_batch", "fly_one", "format_table", "grid_flights", "link_metrics",
     "loop_config", "mean_interval", "plan_reproduction", "recognition_study", "reproduce_run",
     "resolve_method", "summarize", "train_context", "train_contexts", "train_seed", "val_seed",
-    "write_flight",
+    "write_flight", "band_rms", "estimate_lag", "force_diagnostics", "format_diagnostics",
+    "ClosedLoopTraining", "train_closed_loop", "training_summary",
 ]

@@ -22,13 +22,13 @@ from cnmhe.experiments._labloop import lab_loop
 from cnmhe.experiments._methods import Method
 from cnmhe.experiments._metrics import flight_metrics
 from cnmhe.experiments._seeds import VAL_SEED_BASE, flight_seed, val_seed
-from cnmhe.experiments._simtrain import TRAIN_FRAMES
 from cnmhe.sim import (
+    ROUTE_FRAMES,
+    route_scenario,
     sim_keys,
     simulate,
     stack_estimators,
     stack_scenarios,
-    training_scenario,
 )
 from cnmhe.world import CONTEXT_NAMES, Lab, context_by_name, default_lab
 
@@ -49,7 +49,7 @@ def evaluate_table(nets: list, model_names: list[str], *, contexts=None, seeds: 
                    progress: Callable[[int, int], None] | None = None,
                    lab: Lab | None = None) -> tuple[PerformanceTable | None, dict]:
     """V: every model flown (disturbance-aware, its NeuroMHE feeding the controller) on every
-    context's training line of `lab` (default the paper's lab), `seeds` validation seeds
+    context's training route of `lab` (default the paper's lab), `seeds` validation seeds
     each; the cell is the mean metric.
 
     Returns:
@@ -62,7 +62,9 @@ def evaluate_table(nets: list, model_names: list[str], *, contexts=None, seeds: 
     contexts = list(contexts or CONTEXT_NAMES)
     ctxs = [lab.context_by_name(c) for c in contexts]
     loop = lab_loop(lab, disturbance_aware=True)
-    base_sc = {c.name: training_scenario(c.name, n_frames=TRAIN_FRAMES, lab=lab) for c in ctxs}
+    # V's flights are the training route's (four headings through the jet, a hover in it),
+    # the flights the models learned on, with the validation seeds.
+    base_sc = {c.name: route_scenario(c.name, n_frames=ROUTE_FRAMES, lab=lab) for c in ctxs}
     rec_cfg = _rec_cfg(lab)
     V = np.full((len(nets), len(ctxs)), np.nan)
     winds, labels, true_winds = [], [], []
@@ -114,7 +116,7 @@ def evaluate_table(nets: list, model_names: list[str], *, contexts=None, seeds: 
         tables[key] = PerformanceTable(
             V, tuple(model_names), tuple(contexts), metric=key,
             seeds=tuple(range(seeds)), command="evaluate_table",
-            notes=f"training line per context, seeds {seed_base or VAL_SEED_BASE} + 100 c + k "
+            notes=f"training route per context, seeds {seed_base or VAL_SEED_BASE} + 100 c + k "
                   "(k < seeds), disturbance-aware control fed by each model's NeuroMHE")
     return tables.get(metric), {"winds": winds, "labels": labels, "true_winds": true_winds,
                                 "tables": tables, "arrays": arrays}

@@ -53,14 +53,15 @@ LAB_FILE = "lab.toml"  # the lab a run flew, beside its report
 
 def plan(quick: bool, seeds: int | None, lab: Lab | None = None, **overrides) -> dict:
     """The run's configuration; `overrides` (tests, tiny runs) may set contexts, envs,
-    trajectories, episodes, samples, budget, v_seeds, methods. Environments are `lab`'s
-    (default the paper's lab: 1, 2, 3)."""
+    trajectories, episodes, samples, windows, loss, budget, v_seeds, methods. Environments are
+    `lab`'s (default the paper's lab: 1, 2, 3)."""
     lab = lab or default_lab()
     o = dict(overrides)
     train = TrainConfig(max_episodes=o.pop("episodes", 3 if quick else 20),
                         min_episodes=1 if quick else 2,
                         samples=o.pop("samples", 2 if quick else 5),
-                        loss=LossConfig(kind="supervised"))
+                        loss=LossConfig(kind=o.pop("loss", "closed_loop")),
+                        windows=o.pop("windows", None))
     p = {"quick": quick, "budget": 3, "train": train.as_dict(),
          "v_seeds": 1 if quick else 2, "flight_seeds": seeds or (3 if quick else 5),
          "methods": list(METHODS), "envs": [e.index for e in lab.environments],
@@ -188,8 +189,9 @@ def reproduce(out: str | Path, *, quick: bool = False, seeds: int | None = None,
         "bank": {"models": bank.contexts,
                  "selection": {k: v.get("names") for k, v in bank.manifest.selection.items()}},
         "timings": {**timings, "report": time.perf_counter() - t2}}
+    models = [(c, read_meta(bank_dir / "models" / f"{c}.cnmhe")[0]) for c in bank.contexts]
     write_report(out, results, selection=trace, table=V, study=study, records=recs, lab=lab,
-                 manifest=manifest)
+                 manifest=manifest, models=models)
     manifest["timings"]["total"] = time.perf_counter() - t0
     atomic_write_text(out / "manifest.json", json.dumps(manifest, indent=1, default=json_default))
     return manifest

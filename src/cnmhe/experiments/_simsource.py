@@ -28,8 +28,8 @@ from cnmhe.learning import TrainConfig, load_net, read_meta, save_trained
 from cnmhe.runtime import ExecutorName, run_jobs
 from cnmhe.world import CONTEXT_NAMES, Lab, default_lab
 
-V_NOTES = ("straight training line per context, validation seeds, disturbance-aware control fed "
-           "by each model")
+V_NOTES = ("training route per context (four headings through the jet, hovers in it), "
+           "validation seeds, disturbance-aware control fed by each model")
 
 
 def _split(items: list, parts: int) -> list[list]:
@@ -50,12 +50,15 @@ def checkpoint_name(contexts: list[str]) -> str:
 def train_job(contexts: list[str], config: dict, models_dir: str, checkpoint_dir: str,
               lab: Lab | None = None) -> dict:
     """Worker: train `contexts` (batched) in `lab` (default the paper's), write
-    models_dir/<context>.cnmhe; the curves (JSON)."""
+    models_dir/<context>.cnmhe (and a closed-loop network's fixed-theta start as
+    models_dir/fixed/<context>.cnmhe); the curves (JSON)."""
     results = train_contexts(contexts, TrainConfig.from_dict(config),
                              checkpoint_dir=checkpoint_dir, resume=True, lab=lab)
     out = {}
     for name, r in results.items():
         save_trained(Path(models_dir) / f"{name}.cnmhe", r)
+        if r.start is not None:  # the fixed theta a closed-loop network started from
+            save_trained(Path(models_dir) / "fixed" / f"{name}.cnmhe", r.start)
         out[name] = {"curve": r.curve, "converged": r.converged, "wall_s": r.wall_s}
     return out
 

@@ -1,10 +1,12 @@
-"""Training contexts' NeuroMHE models in the simulator (the source of `cnmhe.learning.train`).
+"""Training contexts' NeuroMHE models in the simulator (the sources of `cnmhe.learning.train`).
 
-A sample of an episode flies every context's straight training line once in closed loop, with
-the disturbance-aware controller fed by the learning NeuroMHE; the flights of all contexts are
-one vmapped batch, each with its own network and optimiser state. An episode is `samples` such
-flights (the paper's five). The episode loop, the stop, the checkpoints and the model files are
-the trainer's.
+The closed-loop loss (the default) is trained by `_cltrain.py`. The window losses (the paper's
+Eq. 8, the blend, the supervised force and torque) learn online: a sample of an episode flies
+every context's training route (`cnmhe.sim.route_scenario`, the same route as the closed loop's)
+once in closed loop, with the disturbance-aware controller fed by the learning NeuroMHE, which
+takes an Adam step per frame; the flights of all contexts are one vmapped batch, each with its
+own network and optimiser state. An episode is `samples` such flights (the paper's five). The
+episode loop, the stop, the checkpoints and the model files are the trainer's.
 
 Seeds: training sample s of context c flies `train_seed(c, s)` (`_seeds.py`: no other flight of
 the experiments uses those seeds).
@@ -21,19 +23,21 @@ import jax
 import numpy as np
 
 from cnmhe.estimation import MHEConfig
+from cnmhe.experiments._cltrain import train_closed_loop
 from cnmhe.experiments._labloop import lab_loop
 from cnmhe.experiments._seeds import train_seed
 from cnmhe.learning import LearnState, TrainConfig, TrainResult, learner, train
 from cnmhe.sim import (
+    ROUTE_FRAMES,
+    route_scenario,
     sim_keys,
     simulate,
     stack_estimators,
     stack_scenarios,
-    training_scenario,
 )
 from cnmhe.world import Context, Lab, default_lab
 
-TRAIN_FRAMES = 600  # 12 s: the 11 s training line and its hold, a whole number of chunks
+TRAIN_FRAMES = 600  # 12 s: the straight training line and its hold (the recognition study)
 CHUNK = 300
 
 
@@ -58,8 +62,7 @@ class SimTraining:
         self.n_samples = cfg.samples
         self.loop = lab_loop(lab, disturbance_aware=True)
         self.loss = cfg.loss.as_loss()
-        self.scenario = stack_scenarios([training_scenario(c.name, n_frames=TRAIN_FRAMES,
-                                                           lab=lab)
+        self.scenario = stack_scenarios([route_scenario(c.name, n_frames=ROUTE_FRAMES, lab=lab)
                                          for c in self.contexts])
 
     def run(self, sample: int, nets: list, opt_states: list
@@ -111,9 +114,31 @@ def train_contexts(contexts: list[str], cfg: TrainConfig | None = None, *,
     ctxs = [lab.context_by_name(c) for c in contexts]
     if len({c.name for c in ctxs}) != len(ctxs):
         raise ValueError(f"train_contexts: contexts repeat in {contexts}")
-    results = train(SimTraining(ctxs, cfg, lab), cfg, checkpoint_dir=checkpoint_dir,
-                    resume=resume, progress=progress)
+    if cfg.loss.closed_loop:
+        results, starts = train_closed_loop(ctxs, cfg, checkpoint_dir=checkpoint_dir,
+                                            resume=resume, progress=progress, lab=lab)
+        for r, s in zip(results, starts, strict=False):
+            r.start = s
+    else:
+        results = train(SimTraining(ctxs, cfg, lab), cfg, checkpoint_dir=checkpoint_dir,
+                        resume=resume, progress=progress)
     return {c.name: r for c, r in zip(ctxs, results, strict=True)}
+
+
+def training_summary(r: TrainResult) -> str:
+    """One line on how a training run went (episodes, loss, the stop, held-out tracking)."""
+    last = r.curve[-1]
+    text = f"{len(r.curve)} episodes, final mean loss {last['mean_loss']:.4g}"
+    if "held_out" in last:
+        kept = next((c["kept"] for c in r.curve if "kept" in c), None)
+        first = r.curve[0]["held_out_before"]
+        best = min([first] + [c["held_out"] for c in r.curve])
+        text += (f", held-out tracking rms {1e3 * first ** 0.5:.1f} -> {1e3 * best ** 0.5:.1f} "
+                 "mm")
+        text += (f", stopped at the first rise (kept episode {kept})" if kept is not None
+                 else ", episode cap reached")
+        return text
+    return text + (", converged" if r.converged else ", episode cap reached")
 
 
 def train_context(context: str, cfg: TrainConfig | None = None, **kw) -> TrainResult:

@@ -19,8 +19,11 @@ from cnmhe.learning._loss import (
 )
 from cnmhe.learning._nets import ConstantNet, build_net, net_spec, skeleton_from_meta
 from cnmhe.learning._online import LearningNeuroMHE, LearnState
-from cnmhe.learning._optim import ClippedAdam
+from cnmhe.learning._optim import ClippedAdam, cap_log_change
 from cnmhe.learning._trainer import (
+    CLOSED_LOOP_LR,
+    PAPER_LR,
+    STARTS,
     TrainConfig,
     TrainingSource,
     TrainResult,
@@ -32,10 +35,13 @@ from cnmhe.learning._trainer import (
 from cnmhe.learning._weightnet import WeightNet
 
 __all__ = [
-    "LOSS_KINDS", "BlendLoss", "ClippedAdam", "ConstantNet", "Eq9", "ForceLoss",
+    "CLOSED_LOOP_LR", "LOSS_KINDS", "PAPER_LR", "STARTS", "BlendLoss", "ClippedAdam",
+    "ConstantNet", "Eq9",
+    "ForceLoss",
     "LearnState", "LearningNeuroMHE", "LossConfig", "LossKind", "PaperLoss", "SupervisedLoss",
     "TrainConfig", "TrainResult", "TrainingSource", "WeightNet", "WindowLoss", "blend_target",
-    "build_net", "chain_rule", "latest_checkpoint", "learner", "load_model", "load_net",
+    "build_net", "cap_log_change", "chain_rule",
+    "latest_checkpoint", "learner", "load_model", "load_net",
     "model_meta", "net_spec", "read_meta", "save_model", "save_trained", "skeleton_from_meta",
     "train",
 ]

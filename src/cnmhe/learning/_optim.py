@@ -40,3 +40,27 @@ class ClippedAdam:
     def update(self, grads, state: optax.OptState, params):
         """(updates, new state) for `grads` at `params`."""
         return self().update(grads, state, params)
+
+
+def cap_log_change(theta_of, params, updates, cap: float, rounds: int = 2):
+    """`updates` scaled down (never up) so that no weight of theta moves by more than `cap` in
+    log, |log theta_new - log theta_old| <= cap, wherever `theta_of(params) -> (..., 25)` is
+    evaluated (a fixed theta: one row; a network: its theta at a set of reference features).
+
+    The log-change is not linear in the update, so the scaling is repeated `rounds` times; each
+    round can only shrink the step. Returns (updates, the largest log-change of the result).
+    """
+    import equinox as eqx  # local: this module is otherwise free of equinox
+    import jax
+    import jax.numpy as jnp
+
+    log0 = jnp.log(theta_of(params))
+
+    def change(u):
+        return jnp.max(jnp.abs(jnp.log(theta_of(eqx.apply_updates(params, u))) - log0))
+
+    for _ in range(rounds):
+        r = change(updates)
+        s = jnp.where(r > cap, cap / jnp.maximum(r, 1e-30), 1.0)
+        updates = jax.tree.map(lambda u, s=s: u * s, updates)
+    return updates, change(updates)

@@ -56,6 +56,9 @@ def log_loss(loss: LossConfig) -> ForceLoss:
     (its documented alias on logs: the force against the log's reference force, since logs carry
     no torque truth). A kinematic loss ("paper", "blend") needs the reference trajectory, which
     logs do not carry in this schema: it is refused with the fix."""
+    if loss.kind == "closed_loop":
+        raise ValueError("loss = 'closed_loop': a flight log cannot close a loop (its flights "
+                         "are over); training from logs uses the force loss: use --loss force")
     if loss.kind in ("paper", "blend"):
         raise ValueError(f"loss = {loss.kind!r}: training from logs compares the force "
                          "estimate with the log's reference force; use --loss force (or "
@@ -215,7 +218,10 @@ def default_log_config(episodes: int = 20, net: str = "weightnet", lr: float = 1
                        ) -> TrainConfig:
     """The training configuration `cnmhe train --logs` uses by default (the paper's Adam rate;
     on the example logs 1e-3 made the episode loss jump up and down, 1e-4 lowers it steadily)."""
-    return TrainConfig(max_episodes=episodes, net=net, lr=lr, loss=LossConfig(kind="force"))
+    # The paper's six inputs: the log results were measured with them (the heading-free set of
+    # the simulator's closed-loop training has not been tried on logs).
+    return TrainConfig(max_episodes=episodes, net=net, lr=lr, loss=LossConfig(kind="force"),
+                       features="paper")
 
 
 def check_log_folder(folder: str | Path) -> list[Path]:

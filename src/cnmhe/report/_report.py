@@ -25,6 +25,7 @@ from cnmhe.report._fig_flights import ape_figure_name, path3d_figure_name, plot_
 from cnmhe.report._fig_lab import plot_context_speeds, plot_path_forces, plot_wind_labels
 from cnmhe.report._fig_max_ape import plot_max_ape
 from cnmhe.report._fig_selection import plot_budget, plot_selection
+from cnmhe.report._models import model_blocks
 from cnmhe.report._paper import (
     HEADLINE_TEXT,
     PAPER_HEADLINE,
@@ -197,8 +198,8 @@ def _config_blocks(results: EvalResults, manifest) -> list:
 
 
 def write_report(out_dir: str | os.PathLike, results: EvalResults, *, selection=None,
-                 table=None, study=None, records=None, manifest=None, claims=None, lab=None
-                 ) -> dict[str, Path]:
+                 table=None, study=None, records=None, manifest=None, claims=None, lab=None,
+                 models=None) -> dict[str, Path]:
     """Write the report of an evaluation.
 
     Args:
@@ -215,6 +216,8 @@ def write_report(out_dir: str | os.PathLike, results: EvalResults, *, selection=
         claims: optional list of (claim, verdict, evidence); default assess_claims(results).
         lab: optional cnmhe.world.Lab the flights were flown in: its settings become a
             section, and its wind, labels and forces figures.
+        models: optional [(name, model-file meta)]: the trained models' section (stop,
+            held-out tracking, force-error bands and lag).
     Returns:
         file name -> path of everything written (report.md, report.html, table1.csv,
         headline.json, figures/<name>.png).
@@ -252,6 +255,7 @@ def write_report(out_dir: str | os.PathLike, results: EvalResults, *, selection=
                                  "estimate)."))
     if lab is not None:
         blocks += _lab_blocks(lab)
+    blocks += model_blocks(list(models or []))
     blocks += [Heading("Crashes", 2), *_crash_blocks(results), Heading("Figures", 2), *images,
                Heading("What the simulation supports and what it does not", 2),
                _claims_table(claims), *_config_blocks(results, manifest)]

@@ -11,10 +11,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 
 def plot_training_curve(curve: list[dict], path: str | Path, title: str = "") -> Path:
-    """Mean loss per episode (log scale) and mean gradient norm."""
+    """Mean loss per episode (log scale) and mean gradient norm; with the held-out stop, the
+    held-out loss beside the training loss (episode 0: before training)."""
     ep = [c["episode"] for c in curve]
     fig, ax = plt.subplots(1, 2, figsize=(8, 3))
-    ax[0].semilogy(ep, [c["mean_loss"] for c in curve], "o-")
+    ax[0].semilogy(ep, [c["mean_loss"] for c in curve], "o-", label="training")
+    if curve and "held_out" in curve[0]:
+        h_ep = [0, *ep] if "held_out_before" in curve[0] else ep
+        h = ([curve[0]["held_out_before"]] if "held_out_before" in curve[0] else []) + [
+            c["held_out"] for c in curve]
+        ax[0].semilogy(h_ep, h, "s--", color="tab:green", label="held-out")
+        ax[0].legend(fontsize=8)
     ax[0].set_xlabel("episode")
     ax[0].set_ylabel("mean loss")
     ax[1].semilogy(ep, [c["mean_grad_norm"] for c in curve], "o-", color="tab:orange")
