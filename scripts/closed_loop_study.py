@@ -44,7 +44,9 @@ def main() -> None:
     contexts = [c.strip() for c in a.contexts.split(",")] if a.contexts else None
     t0 = time.perf_counter()
     if a.train_paper:
-        cfg = TrainConfig(loss=LossConfig(kind="paper"), max_episodes=a.episodes)
+        # the paper's method: its loss (Eq. 8, learned online) and its six inputs
+        cfg = TrainConfig(loss=LossConfig(kind="paper"), max_episodes=a.episodes,
+                          features="paper")
         train_models(a.paper, contexts or [c.name for c in lab.contexts], cfg.as_dict(),
                      lab=lab)
         print(f"paper-loss models ready in {time.perf_counter() - t0:.0f} s", flush=True)

@@ -6,7 +6,8 @@ Rows (each flown disturbance-aware except the base):
 - hand-tuned MHE: the fixed-weight MHE at `default_theta`;
 - fixed theta (closed loop): one theta trained with the closed-loop loss (a bank's
   models/fixed/<context>.cnmhe, the networks' starting points);
-- NeuroMHE (paper loss): the paper's Eq. 8, learned online per frame;
+- NeuroMHE (paper loss): the paper's method, its Eq. 8 learned online per frame and its six
+  inputs (measured v_w, omega_b);
 - NeuroMHE (closed loop): the default training (a bank's models/<context>.cnmhe);
 - true-force oracle: the true aerodynamic force, one frame old (the loop's latency).
 Seeds: `eval_seed(c, k)` (held-out: no training, early-stop or V flight uses them).

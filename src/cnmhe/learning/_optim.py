@@ -47,8 +47,9 @@ def cap_log_change(theta_of, params, updates, cap: float, rounds: int = 2):
     log, |log theta_new - log theta_old| <= cap, wherever `theta_of(params) -> (..., 25)` is
     evaluated (a fixed theta: one row; a network: its theta at a set of reference features).
 
-    The log-change is not linear in the update, so the scaling is repeated `rounds` times; each
-    round can only shrink the step. Returns (updates, the largest log-change of the result).
+    The log-change is not linear in the update, so each round aims 2 % below the cap and the
+    scaling is repeated `rounds` times; a round can only shrink the step. Returns (updates, the
+    largest log-change of the result).
     """
     import equinox as eqx  # local: this module is otherwise free of equinox
     import jax
@@ -61,6 +62,6 @@ def cap_log_change(theta_of, params, updates, cap: float, rounds: int = 2):
 
     for _ in range(rounds):
         r = change(updates)
-        s = jnp.where(r > cap, cap / jnp.maximum(r, 1e-30), 1.0)
+        s = jnp.where(r > cap, 0.98 * cap / jnp.maximum(r, 1e-30), 1.0)
         updates = jax.tree.map(lambda u, s=s: u * s, updates)
     return updates, change(updates)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.estimation import FixedWeightMHE, WeightMap, default_theta
-from cnmhe.learning import ConstantNet, TrainConfig, build_net, model_meta, save_model
+from cnmhe.learning import ConstantNet, LossConfig, TrainConfig, build_net, model_meta, save_model
 from cnmhe.logs._estimators import replay_config
 from cnmhe.logs._logset import LogSet
 from cnmhe.logs._replay import ESTIMATOR_RATE_HZ, replay_batch
@@ -108,7 +108,7 @@ def save_tuned(path: str | Path, fit: dict, horizon: int = 10) -> Path:
         raise TypeError(f"build_net('fixed') gave a {type(skeleton).__name__}")
     z = np.asarray(wm.raw(fit["theta"])) / np.asarray(skeleton.scale)
     net = ConstantNet(jnp.asarray(z), skeleton.scale)
-    cfg = TrainConfig(net="fixed", horizon=horizon, max_episodes=1)
+    cfg = TrainConfig(net="fixed", horizon=horizon, max_episodes=1, loss=LossConfig(kind="force"))
     mhe = replay_config(exact=True)
     meta = model_meta(cfg, mhe, "tuned", [], True, fit["wall_s"], {
         "context_index": -1,
