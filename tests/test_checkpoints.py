@@ -134,11 +134,12 @@ def test_resume_accepts_another_episode_cap_but_not_other_options(tmp_path):
 
 def test_a_damaged_checkpoint_is_named_not_a_traceback(tmp_path):
     out = tmp_path / "bank"
-    ep = out / "checkpoints" / "no_wind" / "episode-0001"
+    # the closed-loop default trains a fixed theta first: its checkpoints are in fixed/
+    ep = out / "checkpoints" / "no_wind" / "fixed" / "episode-0001"
     ep.mkdir(parents=True)
     (ep / "progress.json").write_text('{"contexts": ["no_wi')  # cut short
     r = CliRunner().invoke(app, ["train", "--context", "no_wind", "--resume", "--samples", "1",
-                                 "--out", str(out)])
+                                 "--windows", "1", "--episodes", "1", "--out", str(out)])
     assert r.exit_code == 2, r.output
     assert "is damaged" in r.stderr and "progress.json" in r.stderr
     assert "Traceback" not in r.output and "JSONDecodeError" not in r.output
