@@ -94,6 +94,7 @@ def test_select_and_train_refuse_bad_input(tmp_path):
     r = runner.invoke(app, ["train", "--context", "monsoon"])
     assert r.exit_code == 2 and "no_wind" in r.output
     r = runner.invoke(app, ["train", "--context", "no_wind", "--loss", "vibes"])
-    assert r.exit_code == 2 and "'vibes' is not one of 'paper', 'blend'" in _words(r.output)
+    assert r.exit_code == 2
+    assert "'vibes' is not one of 'closed_loop', 'paper', 'blend'" in _words(r.output)
     r = runner.invoke(app, ["table", str(tmp_path)])
     assert r.exit_code == 2 and "no manifest.json" in " ".join(r.output.split())
