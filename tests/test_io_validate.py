@@ -115,6 +115,11 @@ def test_quaternion_norm_and_rotation_matrix(cols):
     assert [(e.kind, e.row) for e in errors] == [("rotation", 5)]
     mirrored = {**R, **{f"r_{i}0": -R[f"r_{i}0"] for i in range(3)}}  # det = -1
     assert issues(mirrored)[0][0].kind == "rotation"
+    # finite entries whose norm overflows (found by test_io_fuzz): refused, not waved through
+    errors, _ = issues(edit(cols, "q_w", 9, 1e308))
+    assert [(e.kind, e.row) for e in errors if e.kind == "quat_norm"] == [("quat_norm", 9)]
+    errors, _ = issues(edit(R, "r_00", 4, 1e308))
+    assert [(e.kind, e.row) for e in errors if e.kind == "rotation"] == [("rotation", 4)]
 
 
 def test_implausible_units(cols):

@@ -178,8 +178,12 @@ def _used(valid, n):
 def _check_attitude(cols, valid, cfg, rep):
     if all(c in cols for c in S.QUATERNION):
         q = np.stack([np.asarray(cols[c], float) for c in S.QUATERNION], -1)
-        err = np.abs(np.linalg.norm(q, axis=-1) - 1.0)
-        row = _first((err > cfg.quat_tol) & _used(valid, len(q)) & np.isfinite(err))
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is an error below
+            err = np.abs(np.linalg.norm(q, axis=-1) - 1.0)
+        # rows with non-finite entries are reported by the non-finite check; a finite one whose
+        # norm overflows (components of 1e308) is far from 1 and reported here
+        finite = np.all(np.isfinite(q), -1)
+        row = _first((err > cfg.quat_tol) & _used(valid, len(q)) & finite)
         if row is not None:
             rep.add("quat_norm", "error", f"quaternion norm {np.linalg.norm(q[row]):.6g} is far "
                     f"from 1 (tolerance {cfg.quat_tol})", "check that q_w..q_z hold a unit "
@@ -187,9 +191,11 @@ def _check_attitude(cols, valid, cfg, rep):
                     column="q_w", row=row)
     elif all(c in cols for c in S.ROTATION):
         R = np.stack([np.asarray(cols[c], float) for c in S.ROTATION], -1).reshape(-1, 3, 3)
-        err = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)), axis=(-1, -2))
-        det = np.linalg.det(np.where(np.isfinite(R), R, 0.0))
-        bad = ((err > cfg.rot_tol) | (det < 0)) & _used(valid, len(R)) & np.isfinite(err)
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflow is an error below
+            err = np.max(np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)), axis=(-1, -2))
+            det = np.linalg.det(np.where(np.isfinite(R), R, 0.0))
+        finite = np.all(np.isfinite(R), axis=(-1, -2))
+        bad = ((err > cfg.rot_tol) | (det < 0)) & _used(valid, len(R)) & finite
         row = _first(bad)
         if row is not None:
             rep.add("rotation", "error", f"not a rotation matrix (max |R^T R - I| = "
