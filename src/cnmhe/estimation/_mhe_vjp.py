@@ -27,6 +27,7 @@ was not finite passes no derivative at all (zeros, never NaN).
 from __future__ import annotations
 
 from functools import partial
+from typing import cast
 
 import jax
 import jax.numpy as jnp
@@ -108,8 +109,8 @@ def _solve(dt: float, horizon: int, r11: float, eps: float, iterations: int,
 
 def _solve_fwd(dt, horizon, r11, eps, iterations, params, theta, y, mask, u, xbar, x_init,
                w_init):
-    res = _solve(dt, horizon, r11, eps, iterations, params, theta, y, mask, u, xbar, x_init,
-                 w_init)
+    res = cast(SolverResult, _solve(dt, horizon, r11, eps, iterations, params, theta, y, mask,
+                                     u, xbar, x_init, w_init))
     return res, (params, theta, y, mask, u, xbar, x_init, w_init, res.x, res.w, res.lam)
 
 
@@ -147,8 +148,9 @@ def solve_mhe(params: ModelParams, dt: float, window: MHEWindow, theta: Float[Ar
     (window.X_bar is not used by the solve); its derivative is the KKT recursion (module
     docstring), not the iterations'.
     """
-    return _solve(dt, horizon, r11, eps, iterations, params, theta, window.y, window.mask,
-                  window.u, window.xbar, x_init, w_init)
+    return cast(SolverResult, _solve(dt, horizon, r11, eps, iterations, params, theta,
+                                     window.y, window.mask, window.u, window.xbar, x_init,
+                                     w_init))
 
 
 def theta_adjoint(params: ModelParams, dt: float, window: MHEWindow, theta, x, w, lam,

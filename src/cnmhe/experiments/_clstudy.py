@@ -15,7 +15,9 @@ Seeds: `eval_seed(c, k)` (held-out: no training, early-stop or V flight uses the
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -80,8 +82,8 @@ def closed_loop_study(bank: str | Path, paper_models: str | Path, *, seeds: int 
     mhe, wm = MHEConfig.deployed(), WeightMap()
 
     def nets(folder: Path):
-        return [NeuroMHE(mhe, wm, load_net(folder / f"{c}.cnmhe")[0]) for c in contexts
-                for _ in range(seeds)]
+        loaded = [cast(Callable, load_net(folder / f"{c}.cnmhe")[0]) for c in contexts]
+        return [NeuroMHE(mhe, wm, net) for net in loaded for _ in range(seeds)]
 
     n = len(contexts) * seeds
     plan = {"base": (ZeroEstimator(), False, False),
