@@ -20,17 +20,19 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/pyright
 
-# everything, as CI runs it: the fast set, then the slow end-to-end set, each in its own process.
-# A set whose process dies by a signal (XLA's CPU compiler has crashed, rarely, inside libgcc's
-# unwinder in a long process: a segfault, not a test failure) is run once more and says so; a
-# failing test fails at once.
+# everything, as CI runs it: the fast set, the slow end-to-end runs, and the README's commands
+# with the tiny reproduction, each set in its own process. A set whose process dies by a signal
+# (XLA's CPU compiler has crashed inside libgcc's unwinder in a long process: a segfault once, an
+# abort after 30 slow tests in one process, never in a shorter one; not a test failure) is run
+# once more and says so; a failing test fails at once.
+E2E = tests/test_readme_commands.py tests/test_reproduce_tiny.py
 test: $(STAMP) lint
-	@for sel in "not slow" "slow"; do \
-	  echo "== pytest -m '$$sel'"; \
-	  $(PY) -X faulthandler -m pytest -m "$$sel"; rc=$$?; \
+	@for set in "-m 'not slow'" "-m slow $(addprefix --ignore=,$(E2E))" "-m slow $(E2E)"; do \
+	  echo "== pytest $$set"; \
+	  eval $(PY) -X faulthandler -m pytest $$set; rc=$$?; \
 	  if [ $$rc -ge 128 ]; then \
-	    echo "pytest -m '$$sel' died by signal $$((rc - 128)); running that set once more" >&2; \
-	    $(PY) -X faulthandler -m pytest -m "$$sel"; rc=$$?; \
+	    echo "pytest $$set died by signal $$((rc - 128)); running that set once more" >&2; \
+	    eval $(PY) -X faulthandler -m pytest $$set; rc=$$?; \
 	  fi; \
 	  [ $$rc -eq 0 ] || exit $$rc; \
 	done
