@@ -22,9 +22,9 @@ lint: $(STAMP)
 
 # everything, as CI runs it: the fast set, the slow end-to-end runs, and the README's commands
 # with the tiny reproduction, each set in its own process. A set whose process dies by a signal
-# (XLA's CPU compiler has crashed inside libgcc's unwinder in a long process: a segfault once, an
-# abort after 30 slow tests in one process, never in a shorter one; not a test failure) is run
-# once more and says so; a failing test fails at once.
+# (seen: a segfault inside libgcc's unwinder during XLA work; an abort inside JAX's persistent
+# compilation-cache read, of an entry left by a process killed while it wrote; not a test
+# failure) is run once more and says so; a failing test fails at once.
 E2E = tests/test_readme_commands.py tests/test_reproduce_tiny.py
 test: $(STAMP) lint
 	@for set in "-m 'not slow'" "-m slow $(addprefix --ignore=,$(E2E))" "-m slow $(E2E)"; do \
