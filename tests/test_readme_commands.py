@@ -58,6 +58,7 @@ SMALL = {
         ["--batch", "2", "--batches", "2", "--seconds", "2", "--repeats", "1"],
     "cnmhe replay --example --out runs/replay-example": [],
     "mkdir -p runs/logs && cp src/cnmhe/data/example_logs/line_*.parquet runs/logs/": [],
+    "cnmhe tune --logs runs/logs --out runs/tune": ["--contexts", "updraft_high", "--sweeps", "1"],
     "cnmhe train --logs runs/logs --context updraft_high --out runs/logbank": ["--episodes", "1"],
     "cnmhe select --logs runs/logs --budget 2 --out runs/logbank": ["--episodes", "1"],
     "cnmhe replay runs/logs/*.parquet --bank runs/logbank --out runs/replay-bank": [],

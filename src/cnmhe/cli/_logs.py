@@ -311,6 +311,8 @@ def tune_command(
     holdout: int = typer.Option(1, help="logs per context kept for validation (never fitted)"),
     warmup: float = typer.Option(2.0, help="s after each flight's start left out of the loss "
                                            "and the pooled RMSE"),
+    sweeps: int = typer.Option(3, help="most sweeps of the coordinate search (it stops at the "
+                                       "first sweep that moves no figure)"),
     out: Path = typer.Option(Path("runs/tune"), help="output folder"),
     max_log_rows: int = max_log_rows_option(),
     max_log_mb: float = max_log_mb_option(),
@@ -322,11 +324,14 @@ def tune_command(
     on the training logs), the EKF and the hand-tuned MHE."""
     if not warmup >= 0:
         _fail(f"--warmup {warmup}: give a non-negative number of seconds")
+    if sweeps < 1:
+        _fail(f"--sweeps {sweeps}: give at least one sweep")
     ls = _load_set(logs, holdout, contexts, log_limits(max_log_rows, max_log_mb))
     train_idx = [i for c in ls.contexts for i in ls.train[c]]
     t0 = time.perf_counter()
     with err_console.status("fitting theta on the training logs (the first replay compiles)"):
-        fit = fit_theta(ls, warmup_s=warmup, progress=lambda m: err_console.log(m))
+        fit = fit_theta(ls, warmup_s=warmup, sweeps=sweeps,
+                        progress=lambda m: err_console.log(m))
         cutoff, _ = choose_cutoff([ls.preps[i] for i in train_idx], ls.vehicle,
                                   warmup_s=warmup)
     path = save_tuned(out / "models" / "tuned.cnmhe", fit)
