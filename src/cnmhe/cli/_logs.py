@@ -22,6 +22,7 @@ from cnmhe.contextual import load_bank
 from cnmhe.io import LogValidationError, ValidationConfig, atomic_write_text
 from cnmhe.learning import LossConfig, LossKind, TrainConfig
 from cnmhe.logs import (
+    ESTIMATOR_RATE_HZ,
     bank_estimator_from_folder,
     baseline_estimators,
     check_log_folder,
@@ -43,6 +44,7 @@ from cnmhe.logs import (
     select_from_logs,
     train_on_logs,
     training_digests,
+    tuned_start,
 )
 
 
@@ -253,19 +255,25 @@ def _mN(v) -> str:
 
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
                           lr: float | None, holdout: int, loss: LossKind | None,
-                          config=None) -> None:
-    """`cnmhe train --logs DIR --context NAME` (`config`: validation settings and limits)."""
+                          config=None, init: Path | None = None) -> None:
+    """`cnmhe train --logs DIR --context NAME [--init TUNED]` (`config`: validation settings
+    and limits; `init`: a fixed model file to start at, checked against the logs' vehicle)."""
     ls = _load_set(folder, holdout, config=config)
     cfg = _log_config(episodes, net, lr, loss)
     if context not in ls.contexts:
         _fail(f"--context {context!r}: no log in {folder} has this label; the logs hold "
               f"{ls.contexts}")
+    if init is not None:
+        try:
+            tuned_start(init, ls.vehicle, cfg.horizon, 1.0 / ESTIMATOR_RATE_HZ)
+        except ValueError as exc:
+            _fail(str(exc))
     n_train = len(ls.train[context])
     t0 = time.perf_counter()
     with _progress() as bar:
         task = bar.add_task(f"training {context} on {n_train} log(s) (the first compiles)",
                             total=cfg.max_episodes * n_train)
-        res = train_on_logs(ls, context, out, cfg,
+        res = train_on_logs(ls, context, out, cfg, init=init,
                             progress=lambda m, d, n: bar.update(task, completed=d,
                                                                 description=m))
     t = Table(title=f"force RMSE on the validation logs \\[mN] ({time.perf_counter() - t0:.0f} s)")
@@ -275,6 +283,9 @@ def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: in
     for name, row in res["force_rmse_by_context"].items():
         t.add_row(name, *(_mN(v) for v in row))
     console.print(t)
+    start = res.get("start") or {}
+    if start.get("kind") == "fixed":
+        console.print(f"started at the tuned theta of {start['model']}")
     console.print(f"{context}: {res['episodes']} episodes, "
                   f"{'converged' if res['converged'] else 'episode cap reached'}; wrote "
                   f"{res['model']} and {out}/models/{context}.logs.json (* = trained context)")

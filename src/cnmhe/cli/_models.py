@@ -38,6 +38,7 @@ from cnmhe.contextual import (
 )
 from cnmhe.experiments import SimSource, format_diagnostics, train_contexts, training_summary
 from cnmhe.learning import LossConfig, TrainConfig, save_trained
+from cnmhe.logs import check_init_file
 from cnmhe.report import plot_training_curve
 from cnmhe.world import CONTEXT_NAMES
 
@@ -82,6 +83,10 @@ def train_command(
     logs: Path = typer.Option(None, help="train from the flight logs in this folder (the logs "
                                          "labelled --context) instead of the simulator"),
     holdout: int = typer.Option(1, help="with --logs: logs per context kept for validation"),
+    init: Path = typer.Option(None, "--init", help="with --logs: start at the theta of this "
+                                                   "fixed model file (`cnmhe tune --logs` "
+                                                   "writes OUT/models/tuned.cnmhe) instead of "
+                                                   "the hand-tuned one", show_default=False),
     lr: float = typer.Option(None, help="Adam learning rate (default: the paper's 1e-4 for the "
                                         "window losses and logs; 0.05 for a fixed theta and "
                                         "0.01 for a network with the closed-loop loss)",
@@ -104,13 +109,19 @@ def train_command(
     (force loss against the logs' reference force) plus OUT/models/<context>.logs.json."""
     try:
         check_output_folder(out, "update")
+        if init is not None and logs is None:
+            raise ValueError(f"--init {init}: a start from a tuned theta is for training from "
+                             "logs; give --logs DIR too (the simulator's closed-loop training "
+                             "starts at a fixed theta of its own: --start fixed)")
+        if init is not None:
+            check_init_file(init)
     except ValueError as exc:
         _fail(str(exc))
     if logs is not None:
         with _claim(out, "update"):
             train_from_log_folder(logs, context, out, episodes=episodes, net=net.value, lr=lr,
                                   holdout=holdout, loss=None if loss is None else loss.value,
-                                  config=log_limits(max_log_rows, max_log_mb))
+                                  config=log_limits(max_log_rows, max_log_mb), init=init)
         return
     try:
         lab_ = read_lab(lab)

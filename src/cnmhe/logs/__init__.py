@@ -44,6 +44,7 @@ from cnmhe.logs._replay_logs import (
     replay_logs,
     squared_errors,
 )
+from cnmhe.logs._start import check_init_file, hand_start, tuned_start
 from cnmhe.logs._train import (
     LogFlight,
     LogTraining,
@@ -52,6 +53,7 @@ from cnmhe.logs._train import (
     log_digest,
     log_loss,
     log_train_config,
+    start_network,
     train_from_logs,
     training_flights,
 )
@@ -70,4 +72,5 @@ __all__ = [
     "record_to_log", "recorded_packets", "replay", "replay_batch", "replay_config",
     "replay_logs", "rmse_by_context", "select_from_logs", "train_from_logs", "train_on_logs",
     "training_digests", "training_flights", "vehicle_for_log",
+    "check_init_file", "hand_start", "start_network", "tuned_start",
 ]

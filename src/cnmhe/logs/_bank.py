@@ -42,17 +42,20 @@ from cnmhe.io import atomic_write_text
 from cnmhe.learning import TrainConfig, TrainResult, load_net, save_trained
 from cnmhe.logs._estimators import baseline_estimators, model_estimator, replay_config
 from cnmhe.logs._logset import LogSet, log_context_space, rmse_by_context
+from cnmhe.logs._replay import ESTIMATOR_RATE_HZ
+from cnmhe.logs._start import tuned_start
 from cnmhe.logs._train import log_train_config, train_from_logs, training_flights
 from cnmhe.report import plot_training_curve
 
 Progress = Callable[[str, int, int], None]
 
 
-def _train(ls: LogSet, context: str, cfg: TrainConfig, progress: Progress | None
-           ) -> TrainResult:
+def _train(ls: LogSet, context: str, cfg: TrainConfig, progress: Progress | None,
+           init: str | Path | None = None) -> TrainResult:
     idx = ls.train[context]
     flights = training_flights([ls.preps[i] for i in idx], [ls.names[i] for i in idx])
-    return train_from_logs(flights, context, cfg, vehicle=ls.vehicle, progress=progress)
+    return train_from_logs(flights, context, cfg, vehicle=ls.vehicle, progress=progress,
+                           init=init)
 
 
 def _save_model(root: Path, context: str, result: TrainResult, ls: LogSet) -> Path:
@@ -63,16 +66,19 @@ def _save_model(root: Path, context: str, result: TrainResult, ls: LogSet) -> Pa
 
 
 def train_on_logs(ls: LogSet, context: str, out: str | Path, cfg: TrainConfig, *,
-                  progress: Progress | None = None) -> dict:
+                  progress: Progress | None = None, init: str | Path | None = None) -> dict:
     """Train `context`'s model from its logs; write OUT/models/<context>.cnmhe, its curve and
     OUT/models/<context>.logs.json (force RMSE per context on the validation logs: the
-    disturbance EKF, the hand-tuned MHE and the trained NeuroMHE)."""
+    disturbance EKF, the hand-tuned MHE and the trained NeuroMHE). `init`: a fixed model file
+    (`cnmhe tune`) to start at instead of the hand-tuned theta (`train_from_logs`)."""
     if context not in ls.contexts:
         raise ValueError(f"--context {context!r}: no log has this label; the logs hold "
                          f"{ls.contexts}")
     cfg = log_train_config(cfg)
     out = Path(out)
-    result = _train(ls, context, cfg, progress)
+    if init is not None:  # refused before any training: the file, its kind, its vehicle
+        tuned_start(init, ls.vehicle, cfg.horizon, 1.0 / ESTIMATOR_RATE_HZ)
+    result = _train(ls, context, cfg, progress, init)
     path = _save_model(out, context, result, ls)
     name, trained = model_estimator(path, ls.vehicle)
     ests = {**baseline_estimators(ls.vehicle), name: trained}
@@ -81,6 +87,7 @@ def train_on_logs(ls: LogSet, context: str, out: str | Path, cfg: TrainConfig, *
         rows[n], per_log[n] = rmse_by_context(ls, est)
     summary = {"context": context, "model": str(path), "converged": result.converged,
                "episodes": len(result.curve), "wall_s": result.wall_s,
+               "start": result.meta["training"].get("start"),
                "contexts": ls.contexts, "split": ls.split_dict(),
                "force_rmse_by_context": {n: _listed(r) for n, r in rows.items()},
                "force_rmse_by_log": per_log, "estimators": list(ests)}

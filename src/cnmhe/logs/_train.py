@@ -29,13 +29,14 @@ import jax
 import numpy as np
 
 from cnmhe.dynamics import VehicleParams
-from cnmhe.estimation import MHEConfig
+from cnmhe.estimation import MHEConfig, WeightMap
 from cnmhe.learning import (
     ForceLoss,
     LearningNeuroMHE,
     LossConfig,
     TrainConfig,
     TrainResult,
+    build_net,
     learner,
     train,
 )
@@ -47,6 +48,7 @@ from cnmhe.logs._replay import (
     pad_packets,
     padded_length,
 )
+from cnmhe.logs._start import hand_start, tuned_start
 
 TRAIN_CHUNK = 100  # frames (2 s): a log is flown every episode, so padding costs every time
 
@@ -150,14 +152,17 @@ class LogTraining:
         flights: the context's training logs (`training_flights`).
         context: the context label (the one model's name).
         cfg: the TrainConfig (its loss through `log_loss`). vehicle: the logs' vehicle.
+        start: where the networks start (`hand_start`, `tuned_start`), recorded in the model
+            file under training.start.
     """
 
     no_update_hint = ("check that the logs' reference force is finite where their packets are "
                       "valid")
 
     def __init__(self, flights: Sequence[LogFlight], context: str, cfg: TrainConfig,
-                 vehicle: VehicleParams):
+                 vehicle: VehicleParams, start: dict | None = None):
         self.flights = list(flights)
+        self.start = start
         if not self.flights:
             raise ValueError(f"context {context!r}: no training logs")
         self.cfg, self.vehicle = cfg, vehicle
@@ -178,10 +183,11 @@ class LogTraining:
         return [eqx.combine(st.params, est.static_net)], [st.opt_state], sums
 
     def meta(self, i: int) -> dict:
+        start = {} if self.start is None else {"start": self.start}
         return {"context_index": -1,
                 "vehicle": {"mass": float(self.vehicle.mass),
                             "inertia": np.asarray(self.vehicle.inertia).tolist()},
-                "training": {"source": "logs", "loss": self.loss.kind,
+                "training": {"source": "logs", "loss": self.loss.kind, **start,
                              "logs": [{"name": f.name, "frames": f.n_frames, "sha256": f.digest}
                                       for f in self.flights]}}
 
@@ -189,7 +195,8 @@ class LogTraining:
 def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig | None = None,
                     *, vehicle: VehicleParams, checkpoint_dir: str | Path | None = None,
                     resume: bool = False,
-                    progress: Callable[[str, int, int], None] | None = None) -> TrainResult:
+                    progress: Callable[[str, int, int], None] | None = None,
+                    init: str | Path | None = None) -> TrainResult:
     """Train one model on the logs of one context.
 
     Args:
@@ -203,15 +210,33 @@ def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig
         checkpoint_dir, resume: per-episode checkpoints, as in `cnmhe.learning.train` (a
             checkpoint of other logs is refused).
         progress: called as progress(message, done, total) after each log.
+        init: a fixed model file (`cnmhe tune`) whose theta the network (or the fixed theta)
+            starts at, instead of the hand-tuned one (`tuned_start` checks it: kind, horizon,
+            vehicle). Either start is recorded in the model file under training.start.
     Returns:
         TrainResult (net, curve with mean_loss / mean_grad_norm / updates per episode,
         converged, wall_s, meta for the model file).
     """
     cfg = cfg or default_log_config()
-    source = LogTraining(flights, context, cfg, vehicle)
+    net, start = start_network(cfg, vehicle, init)
+    source = LogTraining(flights, context, cfg, vehicle, start)
     (result,) = train(source, cfg, checkpoint_dir=checkpoint_dir, resume=resume,
-                      progress=progress)
+                      progress=progress, init_nets=[net])
     return result
+
+
+def start_network(cfg: TrainConfig, vehicle: VehicleParams, init: str | Path | None = None
+                  ) -> tuple[object, dict]:
+    """(network, start record) a log training starts from: `cfg.net` built at the hand-tuned
+    theta, or at the theta of the fixed model file `init` (`tuned_start`, which checks it).
+    A weight network's last layer then has the start's raw theta as its bias and small random
+    weights (`WeightNet`), a fixed net outputs the start exactly."""
+    dt = 1.0 / ESTIMATOR_RATE_HZ
+    theta, start = (hand_start(dt) if init is None
+                    else tuned_start(init, vehicle, cfg.horizon, dt))
+    net = build_net(cfg.net, jax.random.key(cfg.init_seed), WeightMap(horizon=cfg.horizon), dt,
+                    theta0=theta, features=cfg.features)
+    return net, start
 
 
 def default_log_config(episodes: int = 20, net: str = "weightnet", lr: float = 1e-4

@@ -52,7 +52,8 @@ def fit_theta(ls: LogSet, contexts: Sequence[str] | None = None, *, warmup_s: fl
     figure times `factors` (the forgetting factor at `gammas`) for up to `sweeps` sweeps.
 
     Returns {"theta" (25,), "figures", "loss_n" (pooled RMSE, N, on the training logs), "start"
-    (the hand-tuned theta's), "evaluations", "wall_s", "logs" (names and SHA-256)}.
+    (the hand-tuned theta's), "evaluations", "wall_s", "contexts", "vehicle" (mass, inertia:
+    a start of `cnmhe train --init` must be of the same vehicle), "logs" (names and SHA-256)}.
     """
     contexts = list(contexts or ls.contexts)
     idx = [i for c in contexts for i in ls.train[c]]
@@ -95,6 +96,8 @@ def fit_theta(ls: LogSet, contexts: Sequence[str] | None = None, *, warmup_s: fl
     return {"theta": theta_of(best), "figures": best, "loss_n": float(best_loss),
             "start": float(start), "evaluations": n_eval, "wall_s": time.perf_counter() - t0,
             "contexts": contexts,
+            "vehicle": {"mass": float(ls.vehicle.mass),
+                        "inertia": np.asarray(ls.vehicle.inertia, float).tolist()},
             "logs": [{"name": ls.names[i], "frames": len(ls.preps[i]),
                       "sha256": log_digest(ls.preps[i])} for i in idx]}
 
@@ -110,8 +113,9 @@ def save_tuned(path: str | Path, fit: dict, horizon: int = 10) -> Path:
     net = ConstantNet(jnp.asarray(z), skeleton.scale)
     cfg = TrainConfig(net="fixed", horizon=horizon, max_episodes=1, loss=LossConfig(kind="force"))
     mhe = replay_config(exact=True)
+    extra = {"vehicle": fit["vehicle"]} if "vehicle" in fit else {}
     meta = model_meta(cfg, mhe, "tuned", [], True, fit["wall_s"], {
-        "context_index": -1,
+        "context_index": -1, **extra,
         "training": {"source": "logs", "method": "coordinate search (cnmhe tune)",
                      "loss": "force", "figures": fit["figures"], "loss_n": fit["loss_n"],
                      "start_loss_n": fit["start"], "contexts": fit["contexts"],
