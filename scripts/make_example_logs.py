@@ -15,9 +15,9 @@ Usage:  python scripts/make_example_logs.py [--out DIR] [--contexts all|A,B,...]
 Deterministic for a JAX version and machine (seeded keys); takes about a minute. With
 `--contexts all --seeds 3 --no-env3 --out runs/simlogs` it writes a larger set (13 contexts x 3
 flights) to try `cnmhe select --logs` on. `--mass 2.0` flies a generic quadrotor of that mass
-instead (`cnmhe.dynamics.generic_quadrotor`, inertia scaled as m L^2 from the Crazyflie's, Lee
-attitude gains scaled with the inertia so that it flies alike), its logs named "generic" with
-the vehicle's arm length and rotor drag in the metadata.
+instead (`cnmhe.dynamics.generic_quadrotor`, inertia scaled as m L^2 from the Crazyflie's; the
+default Lee gains scale with the mass and inertia, so that it flies alike), its logs named
+"generic" with the vehicle's arm length and rotor drag in the metadata.
 """
 
 from __future__ import annotations
@@ -32,7 +32,6 @@ import numpy as np
 
 import cnmhe
 from cnmhe.contextual import drag_coefficient
-from cnmhe.control import LeeGains
 from cnmhe.dynamics import crazyflie21, generic_quadrotor
 from cnmhe.estimation._zero import ZeroEstimator
 from cnmhe.io import write_log
@@ -67,15 +66,12 @@ def _export(rec, carry_est, cfg, context, path, notes):
 
 def heavy_loop(mass: float) -> LoopConfig:
     """The loop of a generic quadrotor of `mass` kg: inertia m L^2 scaled from the Crazyflie's
-    (L = arm length, Froude scaling), attitude and rate gains scaled with the inertia."""
+    (L = arm length, Froude scaling); the default Lee gains follow its mass and inertia
+    (`LeeGains.from_params`)."""
     ref = crazyflie21()
     s = (mass / ref.mass) ** (1 / 3)
     J = np.asarray(ref.inertia) * (mass / ref.mass) * s**2
-    params = generic_quadrotor(mass, J)
-    cfg = LoopConfig.default(params)
-    g, r = cfg.gains, J / np.asarray(ref.inertia)
-    gains = LeeGains(g.k_x, g.k_v, np.asarray(g.k_R) * r, np.asarray(g.k_W) * r)
-    return dataclasses.replace(cfg, gains=gains)
+    return LoopConfig.default(generic_quadrotor(mass, J))
 
 
 def main(argv=None) -> int:

@@ -5,6 +5,16 @@ Source of the defaults: bitcraze/crazyflie-firmware, src/modules/src/controller/
 desired acceleration by the mass), KR = (0.007, 0.007, 0.008) N m/rad, Komega = (0.00115, 0.00115,
 0.002) N m s/rad. The firmware's integral terms (Kpos_I = 0, KI = 0.03) are not part of Lee's law
 and are left out: the disturbance terms F_dist and tau_dist play their role here.
+
+Other vehicles (`LeeGains.from_params`): the firmware's gains are those of a 29 g vehicle of
+inertia J_fw = (16.57, 16.66, 29.26) x 1e-6 kg m^2 (the inertia its controller_lee.c holds). Lee
+et al. write the law as f = (-k_x e_x - k_v e_v + m g e3 + m a_d) . R e3 and M = -k_R e_R -
+k_W e_W + ...: the closed loop's natural frequencies and damping are sqrt(k_x / m), k_v / m,
+sqrt(k_R / J), k_W / J. Keeping them those of the Crazyflie means position gains times the mass
+(k_x = 7 m, k_v = 4 m) and attitude gains times the inertia per axis (k_R = KR J / J_fw, k_W =
+Komega J / J_fw), which is the rule here. A Crazyflie 2.1 gets factors of exactly 1, the
+firmware's numbers. Without the inertia factor a 2.6 kg quadrotor (J about 450 J_fw) gets
+attitude gains 450 times too soft for its inertia and leaves a line by more than a metre.
 """
 
 from __future__ import annotations
@@ -23,6 +33,9 @@ FW_KPOS_P = 7.0  # 1/s^2, per unit mass
 FW_KPOS_D = 4.0  # 1/s, per unit mass
 FW_KR = (0.007, 0.007, 0.008)  # N m/rad
 FW_KOMEGA = (0.00115, 0.00115, 0.002)  # N m s/rad
+# The inertia the firmware's attitude gains are tuned for (kg m^2; crazyflie21()'s, a test checks
+# they agree), plain floats so that importing cnmhe creates no JAX array.
+FW_INERTIA = (16.57e-6, 16.66e-6, 29.26e-6)
 
 
 def _as_gain(name: str, value) -> Float[Array, "3"]:
@@ -60,6 +73,11 @@ class LeeGains(eqx.Module):
 
     @classmethod
     def from_params(cls, params: VehicleParams) -> LeeGains:
-        """The Crazyflie firmware's defaults; the position gains scale with the vehicle's mass."""
+        """The Crazyflie firmware's gains carried to `params` (the module docstring's rule):
+        position gains times the mass, attitude gains times the inertia over the firmware's
+        J_fw per axis, so every vehicle's loop has the Crazyflie's natural frequencies and
+        damping; a Crazyflie 2.1 gets the firmware's numbers exactly."""
         m = params.mass
-        return cls(k_x=FW_KPOS_P * m, k_v=FW_KPOS_D * m, k_R=FW_KR, k_W=FW_KOMEGA)
+        r = jnp.asarray(params.inertia) / jnp.asarray(FW_INERTIA)  # may be traced
+        return cls(k_x=FW_KPOS_P * m, k_v=FW_KPOS_D * m, k_R=jnp.asarray(FW_KR) * r,
+                   k_W=jnp.asarray(FW_KOMEGA) * r)
