@@ -20,22 +20,10 @@ lint: $(STAMP)
 	$(VENV)/bin/lint-imports
 	$(VENV)/bin/pyright
 
-# everything, as CI runs it: the fast set, the slow end-to-end runs, and the README's commands
-# with the tiny reproduction, each set in its own process. A set whose process dies by a signal
-# (seen: a segfault inside libgcc's unwinder during XLA work; an abort inside JAX's persistent
-# compilation-cache read, of an entry left by a process killed while it wrote; not a test
-# failure) is run once more and says so; a failing test fails at once.
-E2E = tests/test_readme_commands.py tests/test_reproduce_tiny.py
+# everything, as CI runs it, on two worker processes (scripts/run_tests.py: files whole, the
+# longest first; a file whose worker died by a signal, not a test failure, runs once more)
 test: $(STAMP) lint
-	@for set in "-m 'not slow'" "-m slow $(addprefix --ignore=,$(E2E))" "-m slow $(E2E)"; do \
-	  echo "== pytest $$set"; \
-	  eval $(PY) -X faulthandler -m pytest $$set; rc=$$?; \
-	  if [ $$rc -ge 128 ]; then \
-	    echo "pytest $$set died by signal $$((rc - 128)); running that set once more" >&2; \
-	    eval $(PY) -X faulthandler -m pytest $$set; rc=$$?; \
-	  fi; \
-	  [ $$rc -eq 0 ] || exit $$rc; \
-	done
+	$(PY) scripts/run_tests.py
 
 # without the end-to-end runs marked slow (whole commands, long flights): a developer's quick check
 test-fast: $(STAMP) lint

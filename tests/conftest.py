@@ -29,3 +29,13 @@ cnmhe.configure()
 os.environ.setdefault("MPLBACKEND", "Agg")
 settings.register_profile("ci", max_examples=40, deadline=None)
 settings.load_profile("ci")
+
+# The longest files first (measured, cold): `make test` deals whole files to two workers in
+# collection order, and a long file dealt last would run alone at the end.
+LONGEST_FIRST = ["test_readme_commands.py", "test_reproduce_tiny.py", "test_closed_loop.py",
+                 "test_closed_loop_grad.py", "test_log_training.py", "test_executor.py"]
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files keep order

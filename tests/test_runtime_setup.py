@@ -35,3 +35,17 @@ def test_the_command_line_configures_before_any_command_module_is_imported():
     started, x64 = _probe("import cnmhe.cli\nimport jax.numpy as jnp\n"
                           "assert jnp.asarray(1.0).dtype == jnp.float64")
     assert x64 == 1
+
+
+def test_the_shared_compile_cache_is_locked(tmp_path):
+    """Workers share the cache folder; JAX locks its reads and writes only when the cache has a
+    size cap, so configure() must set one (a reader once aborted on a half-written entry)."""
+    code = ("import os, jax, cnmhe\n"
+            f"os.environ['CNMHE_JAX_CACHE'] = {str(tmp_path)!r}\n"
+            "rt = cnmhe.configure()\n"
+            "from jax._src.lru_cache import LRUCache\n"
+            "c = LRUCache(rt.cache_dir, max_size=jax.config.jax_compilation_cache_max_size)\n"
+            "print(int(c.eviction_enabled), jax.config.jax_compilation_cache_max_size)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out[0] == "1" and int(out[1]) >= 1 << 30

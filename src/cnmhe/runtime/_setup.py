@@ -6,7 +6,9 @@ and every worker process call `configure()` once, first thing, before any array 
 - one JAX CPU device per usable core, so batched replays use every core (`_devices.py`; this
   can only be chosen before the JAX backend starts);
 - a persistent compilation cache, so the next run and every worker reuse compiled loops
-  (CNMHE_JAX_CACHE="" switches it off, another path moves it).
+  (CNMHE_JAX_CACHE="" switches it off, another path moves it). It is given a size cap, which is
+  what makes JAX take a file lock around each read and write: without one, a worker could read
+  an entry another process was still writing and abort inside XLA's deserialiser.
 A library user who builds on cnmhe calls it too (`cnmhe.configure()`).
 """
 
@@ -22,6 +24,7 @@ from cnmhe.runtime._devices import configure_cpu_devices
 
 CACHE_ENV = "CNMHE_JAX_CACHE"
 DEFAULT_CACHE = Path("~/.cache/cnmhe/jax")
+CACHE_MAX_BYTES = 4 << 30  # least-recently-used entries go beyond 4 GiB
 
 
 @dataclass(frozen=True)
@@ -58,5 +61,6 @@ def configure(*, x64: bool = True) -> Runtime:
     if folder:
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
+        jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
     _configured = Runtime(x64=x64, cpu_devices=devices, cache_dir=folder)
     return _configured
