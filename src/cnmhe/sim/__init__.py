@@ -1,6 +1,20 @@
 """The simulated world's side of the loop: plant, sensors, radio link, scenarios and rollouts."""
 
-from cnmhe.sim._closed_loop import LoopCarry, init_carry, make_rollout, rollout, run_frames
+from cnmhe.sim._closed_loop import (
+    Downlink,
+    FrameOutput,
+    LoopCarry,
+    OnboardState,
+    Uplink,
+    command,
+    frame_context,
+    frame_keys,
+    init_carry,
+    make_rollout,
+    onboard_frame,
+    rollout,
+    run_frames,
+)
 from cnmhe.sim._link import MAX_LATENCY_FRAMES, LinkConfig, LinkQueue, link_init, link_step
 from cnmhe.sim._loop_types import (
     DESIGN_LATENCY_S,
@@ -57,5 +71,6 @@ __all__ = [
     "plant_derivative", "plant_output", "plant_step", "rollout", "run_frames", "scenario",
     "sensors_init", "sensors_step", "sim_key", "sim_keys", "simulate", "stack_estimators",
     "stack_scenarios", "training_scenario", "flapping_moment", "rotor_thrust", "thrust_change",
-    "ROUTE_FRAMES", "route_scenario",
+    "ROUTE_FRAMES", "route_scenario", "Downlink", "FrameOutput", "OnboardState", "Uplink",
+    "command", "frame_context", "frame_keys", "onboard_frame",
 ]

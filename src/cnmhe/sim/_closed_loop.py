@@ -115,7 +115,10 @@ def _crashed(cfg: LoopConfig, sc: Scenario, s: PlantState) -> jax.Array:
     return ~(finite & inside & upright)
 
 
-class _Onboard(NamedTuple):
+class OnboardState(NamedTuple):
+    """The vehicle's own state: plant, sensor buffers, on-board EKF, gusts, last thrust, and the
+    sticky crash flag (a crashed flight is frozen where it crashed)."""
+
     plant: PlantState
     sens: SensorBuffer
     ekf: EKFState
@@ -124,7 +127,7 @@ class _Onboard(NamedTuple):
     crashed: jax.Array
 
 
-def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, k, carry: _Onboard, xs):
+def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, k, carry: OnboardState, xs, motors_on=True):
     i, noise_s, noise_g = xs
     p = cfg.params
     # The tick counter comes from the (unbatched) frame and tick indices, not from the carry:
@@ -140,14 +143,15 @@ def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, k, carry: _Onboard, xs):
     f, M = lee_control(p, cfg.gains, nav, sp, F_d, tau_d)
     thrusts = mix(cfg.geom, p, f, M)
     f_applied = jnp.sum(thrusts)
-    omega_cmd = thrust_to_omega(p, thrusts)
+    # motors_on False: the motors are stopped (a hardware stop); True leaves the bits unchanged
+    omega_cmd = jnp.where(motors_on, thrust_to_omega(p, thrusts), 0.0)
     wind_hubs = wind_at(sc.field, carry.gust, hub_positions_w(cfg.geom, carry.plant))
     plant, out = plant_step(p, cfg.geom, carry.plant, omega_cmd, wind_hubs, cfg.dt)
     gust = gust_step(sc.field, carry.gust, noise_g, cfg.dt)
     # A crashed flight is frozen where it crashed, so no NaN or runaway leaves it.
     crashed = carry.crashed | _crashed(cfg, sc, plant)
     plant = jax.tree.map(lambda new, old: jnp.where(crashed, old, new), plant, carry.plant)
-    new = _Onboard(plant, sens, ekf, gust, f_applied, crashed)
+    new = OnboardState(plant, sens, ekf, gust, f_applied, crashed)
     M_applied = (cfg.geom.allocation @ thrusts)[1:]
     # The residual the estimator's model sees: everything but gravity and the commanded thrust
     # and moment, i.e. the aerodynamic wrench plus what the motors' lag and limits add.
@@ -161,7 +165,7 @@ def _tick(cfg: LoopConfig, sc: Scenario, up: Uplink, k, carry: _Onboard, xs):
 class LoopCarry(NamedTuple):
     """Everything the loop carries from one frame to the next (one flight)."""
 
-    onboard: _Onboard
+    onboard: OnboardState
     est: object  # the estimator's own state (a pytree)
     uplink: LinkQueue
     downlink: LinkQueue
@@ -180,7 +184,7 @@ def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> Loop
     zero = jnp.zeros((), dtype=float)
     plant0 = hover_state(p, sc.p0)._replace(rotor_speed=jnp.full(4, p.omega_min, dtype=float))
     nav0 = NavState(plant0.p_w, plant0.v_w, plant0.q_wb, plant0.omega_b)
-    on0 = _Onboard(plant0, sensors_init(cfg.sensors, plant0), ekf_init(cfg.ekf, nav0),
+    on0 = OnboardState(plant0, sensors_init(cfg.sensors, plant0), ekf_init(cfg.ekf, nav0),
                    gust_init(sc.field, k_gust), zero, jnp.asarray(False))
     zero3 = jnp.zeros(3)
     up0 = command(cfg, _setpoint(sc, 0), zero3, zero3)
@@ -192,9 +196,8 @@ def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> Loop
 
 def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     """Frame k (global index) of the flight; i indexes the reference rows of `sc`."""
-    n_ticks = cfg.ticks_per_frame
     on = c.onboard
-    k_s, k_g, k_l, k_u = jax.random.split(jax.random.fold_in(c.key, k), 4)
+    k_s, k_g, k_l, k_u = frame_keys(c.key, k)
     # off-board: receive, estimate, command
     qd, down_in, ok_down = link_step(cfg.downlink, c.downlink, c.down_out,
                                      jax.random.uniform(k_l))
@@ -208,23 +211,51 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     tag = estimator.tag(est) if hasattr(estimator, "tag") else jnp.asarray(-1)
     qu, up_in, ok_up = link_step(cfg.uplink, c.uplink, command(cfg, sp, F_est, tau_est),
                                  jax.random.uniform(k_u))
-    # on-board: ticks_per_frame ticks at 500 Hz
-    ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)),
-             jax.random.normal(k_g, (n_ticks,) + on.gust.shape))
-    on_new, (F_a, tau_a, f_t, M_t, F_r, tau_r) = jax.lax.scan(
-        lambda cc, x: _tick(cfg, sc, up_in, k, cc, x), on, ticks)
-    down_out = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))
-    F_mean, tau_mean = F_a.mean(0), tau_a.mean(0)
-    F_res, tau_res = F_r.mean(0), tau_r.mean(0)
+    on_new, fo = onboard_frame(cfg, sc, on, up_in, k, k_s, k_g)
     s = on.plant
     rec = FlightRecord(
         t=k * cfg.frame_dt, p_w=s.p_w, v_w=s.v_w, q_wb=s.q_wb, omega_b=s.omega_b,
-        p_ref=sp.p, p_est=on.ekf.p_w, v_est=on.ekf.v_w, F_true_w=F_mean,
-        tau_true_b=tau_mean, F_est_w=F_est, tau_est_b=tau_est, f_cmd=f_t.mean(),
-        M_cmd=M_t.mean(0), wind_w=wind_at(sc.field, on.gust, s.p_w[None])[0],
+        p_ref=sp.p, p_est=on.ekf.p_w, v_est=on.ekf.v_w, F_true_w=fo.F_true_w,
+        tau_true_b=fo.tau_true_b, F_est_w=F_est, tau_est_b=tau_est, f_cmd=fo.down.f,
+        M_cmd=fo.down.M_b, wind_w=wind_at(sc.field, on.gust, s.p_w[None])[0],
         context=context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down,
-        est_tag=jnp.asarray(tag, jnp.int32), F_res_w=F_res, tau_res_b=tau_res)
-    return LoopCarry(on_new, est, qu, qd, down_out, F_mean, tau_mean, c.key), rec
+        est_tag=jnp.asarray(tag, jnp.int32), F_res_w=fo.F_res_w, tau_res_b=fo.tau_res_b)
+    return LoopCarry(on_new, est, qu, qd, fo.down, fo.F_true_w, fo.tau_true_b, c.key), rec
+
+
+def frame_keys(key: jax.Array, k) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The four keys of frame k of a flight's key: (sensors, gusts, downlink loss, uplink
+    loss). The closed loop and the simulated Crazyflie (cnmhe.hardware) draw the same ones, so
+    the same seed flies the same flight through either."""
+    k_s, k_g, k_l, k_u = jax.random.split(jax.random.fold_in(key, k), 4)
+    return k_s, k_g, k_l, k_u
+
+
+class FrameOutput(NamedTuple):
+    """What one on-board frame produces: the downlink packet it sends at its end and the
+    truths of the frame (means over its ticks; N, N m)."""
+
+    down: Downlink
+    F_true_w: jax.Array
+    tau_true_b: jax.Array
+    F_res_w: jax.Array
+    tau_res_b: jax.Array
+
+
+def onboard_frame(cfg: LoopConfig, sc: Scenario, on: OnboardState, up_in: Uplink, k,
+                  k_s: jax.Array, k_g: jax.Array, motors_on=True
+                  ) -> tuple[OnboardState, FrameOutput]:
+    """The vehicle's side of frame k: `ticks_per_frame` ticks (500 Hz) of sensing, EKF, Lee
+    control, mixing and plant integration on the packet `up_in`, with the frame's sensor and
+    gust keys. `motors_on` False stops the motors (the vehicle falls, as a stopped Crazyflie).
+    Returns the new on-board state and the frame's output (its downlink packet, truths)."""
+    n_ticks = cfg.ticks_per_frame
+    ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)),
+             jax.random.normal(k_g, (n_ticks,) + on.gust.shape))
+    on_new, (F_a, tau_a, f_t, M_t, F_r, tau_r) = jax.lax.scan(
+        lambda cc, x: _tick(cfg, sc, up_in, k, cc, x, motors_on), on, ticks)
+    down = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))
+    return on_new, FrameOutput(down, F_a.mean(0), tau_a.mean(0), F_r.mean(0), tau_r.mean(0))
 
 
 def run_frames(cfg: LoopConfig, estimator, sc: Scenario, carry: LoopCarry, k0

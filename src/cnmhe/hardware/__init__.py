@@ -1,0 +1,31 @@
+"""Flying a vehicle over a radio link: the link protocol, the simulated Crazyflie (``sim://``),
+the cflib adapter (a real Crazyflie; cflib is the optional ``[hardware]`` extra, imported only
+by `cnmhe.hardware._cflib` and only when a cflib URI is opened), and the off-board loop with its
+safety checks. docs/hardware.md says what to buy, set and check."""
+
+from cnmhe.hardware._link import (
+    CFLIB_SCHEMES,
+    SIM_SCHEME,
+    StatePacket,
+    VehicleLink,
+    tilt_deg,
+    uri_scheme,
+)
+from cnmhe.hardware._loop import (
+    FrameStatus,
+    LinkFlight,
+    SafetyEvent,
+    fly_over_link,
+    reference_setpoint,
+    wait_first_state,
+)
+from cnmhe.hardware._offboard import OffboardStep, as_meas, frame_info
+from cnmhe.hardware._safety import FlightRefused, Safety
+from cnmhe.hardware._simcf import SimCrazyflie, SimFaults, SimTruth, sim_programs
+
+__all__ = [
+    "CFLIB_SCHEMES", "FlightRefused", "FrameStatus", "LinkFlight", "OffboardStep", "SIM_SCHEME",
+    "Safety", "SafetyEvent", "SimCrazyflie", "SimFaults", "SimTruth", "StatePacket",
+    "VehicleLink", "as_meas", "fly_over_link", "frame_info", "reference_setpoint",
+    "sim_programs", "tilt_deg", "uri_scheme", "wait_first_state",
+]
