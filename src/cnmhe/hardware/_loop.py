@@ -107,8 +107,10 @@ def _hold_setpoint(p, yaw) -> Setpoint:
 
 
 def _outside(p, lo, hi, margin) -> bool:
-    p = np.asarray(p, float)
-    return bool(np.any(p < np.asarray(lo) - margin) or np.any(p > np.asarray(hi) + margin))
+    """Outside the fence: the flight space grown by `margin`, except below: the floor is no
+    fence (a vehicle on it reads a few mm below it, and there is nowhere to land beneath)."""
+    p, lo, hi = (np.asarray(x, float) for x in (p, lo, hi))
+    return bool(np.any(p[:2] < lo[:2] - margin) or np.any(p > hi + margin))
 
 
 def wait_first_state(link: VehicleLink, timeout_s: float = 2.0) -> StatePacket:

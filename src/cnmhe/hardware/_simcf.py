@@ -49,7 +49,8 @@ class SimFaults:
     """Faults to inject, for testing the safety checks.
 
     Attributes:
-        state_outage_s: (t0, t1): no state packet reaches the off-board side in [t0, t1) s.
+        state_outage_s: (t0, t1): the state packets the vehicle sends in [t0, t1) s are lost
+            (a radio blackout; with one frame of latency the last packet arrives at t0).
         knock_at_s: time of a knock, s (None: none); knock_rate_b: (3,) body rate it adds,
             rad/s (a hand or a wall hitting the vehicle).
     """
