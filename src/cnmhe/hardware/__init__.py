@@ -3,6 +3,7 @@ the cflib adapter (a real Crazyflie; cflib is the optional ``[hardware]`` extra,
 by `cnmhe.hardware._cflib` and only when a cflib URI is opened), and the off-board loop with its
 safety checks. docs/hardware.md says what to buy, set and check."""
 
+from cnmhe.hardware._cflib import LOG_BLOCKS, CflibLink, LogBlock
 from cnmhe.hardware._link import (
     CFLIB_SCHEMES,
     SIM_SCHEME,
@@ -24,7 +25,8 @@ from cnmhe.hardware._safety import FlightRefused, Safety
 from cnmhe.hardware._simcf import SimCrazyflie, SimFaults, SimTruth, sim_programs
 
 __all__ = [
-    "CFLIB_SCHEMES", "FlightRefused", "FrameStatus", "LinkFlight", "OffboardStep", "SIM_SCHEME",
+    "CflibLink", "LOG_BLOCKS", "LogBlock", "CFLIB_SCHEMES", "FlightRefused", "FrameStatus",
+    "LinkFlight", "OffboardStep", "SIM_SCHEME",
     "Safety", "SafetyEvent", "SimCrazyflie", "SimFaults", "SimTruth", "StatePacket",
     "VehicleLink", "as_meas", "fly_over_link", "frame_info", "reference_setpoint",
     "sim_programs", "tilt_deg", "uri_scheme", "wait_first_state",

@@ -98,6 +98,11 @@ class VehicleLink(Protocol):
         """Return at the start of the next 50 Hz frame."""
         ...
 
+    def check(self) -> list[tuple[str, bool, str]]:
+        """(item, ok, detail) of what a flight needs: log variables, positioning deck,
+        estimator, battery (`cnmhe hw check`)."""
+        ...
+
 
 def uri_scheme(uri: str) -> str:
     """The scheme of a link URI ("sim", "radio", ...); ValueError for anything else."""

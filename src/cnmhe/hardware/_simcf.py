@@ -231,6 +231,17 @@ class SimCrazyflie:
         self._arrived.append(arrived)
         self._inbox = [_packet(self._w.down_in, self.time_s)] if arrived else []
 
+    def check(self) -> list[tuple[str, bool, str]]:
+        """(item, ok, detail) for `cnmhe hw check`, as a real Crazyflie answers it."""
+        self._require()
+        lat = int(self.cfg.downlink.latency_frames) * self.frame_dt
+        return [("log variables", True, "simulated: every packet field"),
+                ("positioning deck", True, f"simulated {self.cfg.path} sensing path"),
+                ("estimator", True, "simulated on-board EKF"),
+                ("battery", True, f"{self.battery_v():.2f} V"),
+                ("radio", True, f"latency {lat * 1e3:.0f} ms each way, loss "
+                                f"{float(self.cfg.downlink.loss_prob):.1%}")]
+
     # -- what only a simulation knows ------------------------------------------------------
     @property
     def time_s(self) -> float:
