@@ -4,8 +4,14 @@ evaluation."""
 
 from cnmhe.experiments._bands import band_rms, estimate_lag, force_diagnostics, format_diagnostics
 from cnmhe.experiments._cltrain import ClosedLoopTraining, train_closed_loop
+from cnmhe.experiments._fly import (
+    FlightResult,
+    fly_batch,
+    link_metrics,
+    loop_config,
+    write_flight,
+)
 from cnmhe.experiments._fly import fly as fly_one
-from cnmhe.experiments._fly import fly_batch, link_metrics, loop_config, write_flight
 from cnmhe.experiments._grid import evaluate as evaluate_grid
 from cnmhe.experiments._grid import format_table, grid_flights, summarize
 from cnmhe.experiments._methods import METHODS, Method, base_method, check_method
@@ -35,6 +41,7 @@ __all__ = [
     "BANK_METHODS", "EVAL_SEED_BASE", "METHODS", "TRAIN_FRAMES", "TRAIN_SEED_BASE",
     "VAL_SEED_BASE", "Method",
     "SimSource", "SimTraining", "ape", "base_method", "check_method", "eval_seed", "evaluate_grid",
+    "FlightResult",
     "flight_metrics", "fly_batch", "fly_one", "format_table", "grid_flights", "link_metrics",
     "loop_config", "mean_interval", "plan_reproduction", "recognition_study", "reproduce_run",
     "resolve_method", "summarize", "train_context", "train_contexts", "train_seed", "val_seed",

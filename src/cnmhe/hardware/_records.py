@@ -40,10 +40,12 @@ def link_record(flight: LinkFlight, truth=None) -> FlightRecord:
         true = {name: np.asarray(getattr(truth, name))[:T] for name in (
             "p_w", "v_w", "q_wb", "omega_b", "p_est", "v_est", "F_true_w", "tau_true_b",
             "F_res_w", "tau_res_b", "wind_w", "context", "crashed")}
+        # the simulation knows what the uplink delivered; a real link only what was sent
+        true["uplink_ok"] = np.asarray(truth.uplink_ok, bool)[:T]
     cols: dict[str, Any] = dict(
         t=flight.t, p_ref=flight.p_ref, F_est_w=flight.F_est_w, tau_est_b=flight.tau_est_b,
-        f_cmd=pk.f, M_cmd=pk.M_b, uplink_ok=flight.sent, downlink_ok=flight.valid,
-        est_tag=flight.est_tag, **true)
+        f_cmd=pk.f, M_cmd=pk.M_b, downlink_ok=flight.valid, est_tag=flight.est_tag,
+        **{"uplink_ok": flight.sent, **true})
     return FlightRecord(**cols)
 
 

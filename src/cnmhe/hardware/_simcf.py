@@ -72,7 +72,8 @@ class _World(NamedTuple):
 class SimTruth(NamedTuple):
     """The truths of one frame (what a real vehicle would not tell): at the frame's start the
     true state and the on-board EKF's, over the frame the mean aerodynamic and residual wrench,
-    the wind at the body, the frame's true context and the crash flag."""
+    the wind at the body, the frame's true context, the crash flag, and whether the uplink
+    delivered a packet."""
 
     p_w: Arr
     v_w: Arr
@@ -87,6 +88,7 @@ class SimTruth(NamedTuple):
     wind_w: Arr
     context: Arr
     crashed: Arr
+    uplink_ok: Arr
 
 
 def _frame(cfg: LoopConfig, sc: Scenario, w: _World, up: Uplink, sent, k, motors_on,
@@ -105,8 +107,9 @@ def _frame(cfg: LoopConfig, sc: Scenario, w: _World, up: Uplink, sent, k, motors
     u_down = jnp.where(down_blocked, -1.0, jax.random.uniform(k_l))
     qd, down_in, ok_down = link_step(cfg.downlink, w.downlink, fo.down, u_down)
     truth = SimTruth(s.p_w, s.v_w, s.q_wb, s.omega_b, ekf.p_w, ekf.v_w, fo.F_true_w,
-                     fo.tau_true_b, fo.F_res_w, fo.tau_res_b, wind, context, w.on.crashed)
-    return _World(on_new, qu, qd, down_in, ok_down, w.key), (truth, ok_up)
+                     fo.tau_true_b, fo.F_res_w, fo.tau_res_b, wind, context, w.on.crashed,
+                     ok_up)
+    return _World(on_new, qu, qd, down_in, ok_down, w.key), truth
 
 
 _frame_jit = eqx.filter_jit(_frame)
@@ -170,7 +173,6 @@ class SimCrazyflie:
         self._inbox = [_packet(carry.down_out, 0.0)] + ([_packet(down_in, 0.0)] if ok else [])
         self._arrived: list[bool] = []
         self._truth: list[SimTruth] = []
-        self._uplink_ok: list[bool] = []
         zero3 = jnp.zeros(3)
         self._hold: Uplink = Uplink(Setpoint(zero3, zero3, zero3, zero3, _f(0.0), _f(0.0)), zero3,
                             zero3)
@@ -217,7 +219,7 @@ class SimCrazyflie:
         onboard_up, use_onboard = self._manoeuvre_setpoint(t)
         t_next = t + self.frame_dt
         blocked = self._outage(t_next)
-        self._w, (truth, ok_up) = _frame_jit(
+        self._w, truth = _frame_jit(
             self.cfg, self.sc, self._w, up, jnp.asarray(sent), jnp.asarray(self._k, jnp.int32),
             jnp.asarray(self._motors_on), onboard_up, jnp.asarray(use_onboard),
             jnp.asarray(blocked))
@@ -225,7 +227,6 @@ class SimCrazyflie:
             self._hold = up
         self._pending = None
         self._truth.append(jax.tree.map(np.asarray, truth))
-        self._uplink_ok.append(bool(ok_up))
         self._k += 1
         arrived = bool(self._w.down_ok)
         self._arrived.append(arrived)
@@ -254,7 +255,7 @@ class SimCrazyflie:
 
     def uplink_delivered(self) -> np.ndarray:
         """(frames,) whether the uplink delivered a packet in each frame."""
-        return np.asarray(self._uplink_ok, bool)
+        return np.asarray([bool(t.uplink_ok) for t in self._truth], bool)
 
     # -- helpers ---------------------------------------------------------------------------
     def _outage(self, t: float) -> bool:

@@ -1,0 +1,201 @@
+"""Hardware commands: `cnmhe hw check` and `cnmhe hw fly`, over a real Crazyflie (cflib) or the
+simulated one (--uri sim://). docs/hardware.md is the guide."""
+
+from __future__ import annotations
+
+import time
+from enum import StrEnum
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from cnmhe.cli._app import _fail, _warn, app, console, err_console
+from cnmhe.cli._options import TrajectoryChoice, Vehicle, lab_option, read_lab
+from cnmhe.cli._outdir import check_output_folder
+from cnmhe.cli._outdir import claim as _claim
+from cnmhe.dynamics import vehicle as get_vehicle
+from cnmhe.experiments import loop_config, resolve_method
+from cnmhe.hardware import (
+    SIM_SCHEME,
+    CflibLink,
+    FlightRefused,
+    FrameStatus,
+    Safety,
+    SimCrazyflie,
+    fly_over_link,
+    uri_scheme,
+    wait_first_state,
+)
+from cnmhe.hardware._write import write_link_flight
+from cnmhe.sim import environment_scenario, training_scenario
+
+hw_app = typer.Typer(no_args_is_help=True, help="Fly a Crazyflie over its radio (cflib), or "
+                                                "the simulated one (--uri sim://).")
+app.add_typer(hw_app, name="hw")
+
+URI = typer.Option(..., "--uri", help="sim:// (the simulated Crazyflie) or a cflib URI, e.g. "
+                                      "radio://0/80/2M/E7E7E7E7E7")
+LAB = lab_option()
+
+
+class LinkMethod(StrEnum):
+    """The methods that fly over a link (not the oracle `full`: a real flight has no truth)."""
+
+    base = "base"
+    mhe = "mhe"
+    neuromhe = "neuromhe"
+    one = "one"
+    k = "k"
+
+
+def _open(uri: str, cfg, sc, seed: int, params):
+    if uri_scheme(uri) == SIM_SCHEME:
+        return SimCrazyflie(cfg, sc, seed=seed, uri=uri)
+    return CflibLink(uri, params, frame_dt=float(cfg.frame_dt))
+
+
+@hw_app.command("check")
+def check_command(uri: str = URI, lab: Path = LAB):
+    """Connect, read the log table of contents, the decks, the estimator and the battery, and
+    say what is missing for a flight (exit code 1 when something is)."""
+    try:
+        uri_scheme(uri)
+        lab_ = read_lab(lab)
+        m = resolve_method("base", lab=lab_)
+        cfg = loop_config(m, lab_)
+        sc = environment_scenario(3, "hover", lab=lab_)
+        link = _open(uri, cfg, sc, 0, get_vehicle("crazyflie21"))
+        link.connect()
+    except (ValueError, ImportError, ConnectionError) as exc:
+        _fail(str(exc))
+    try:
+        try:
+            wait_first_state(link, timeout_s=2.0)
+            streaming = (True, "state packets arriving")
+        except FlightRefused as exc:
+            streaming = (False, str(exc))
+        items = [*link.check(), ("state stream", *streaming)]
+    finally:
+        link.close()
+    t = Table(title=f"{uri}")
+    for col in ("item", "ok", "detail"):
+        t.add_column(col)
+    for name, ok, detail in items:
+        t.add_row(name, "[green]yes[/]" if ok else "[red]no[/]", detail)
+    console.print(t)
+    bad = [name for name, ok, _ in items if not ok]
+    if bad:
+        err_console.print(f"[bold red]missing:[/] {', '.join(bad)} (docs/hardware.md)")
+        raise typer.Exit(1)
+    console.print("ready to fly")
+
+
+@hw_app.command("fly")
+def fly_command(
+    uri: str = URI,
+    env: int = typer.Option(3, "--env", help="test environment (its flight space is the "
+                                             "geofence): 1, 2 or 3"),
+    trajectory: TrajectoryChoice = typer.Option(TrajectoryChoice.figure8, help="reference path"),
+    method: LinkMethod = typer.Option(LinkMethod.base, help="base (EKF + Lee), mhe, neuromhe "
+                                                            "(--model), or a bank's one, k "
+                                                            "(--bank)"),
+    model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
+    bank: Path = typer.Option(None, help="model bank folder (one, k)"),
+    context: str = typer.Option(None, help="the training context the fans are set to: the "
+                                           "log's label (sim://: that context's wind, as "
+                                           "`cnmhe fly --context`)"),
+    corner: int = typer.Option(0, help="hover start corner 0..3"),
+    seed: int = typer.Option(0, help="sim:// only: the seed (the same as `cnmhe fly --seed`)"),
+    vehicle: Vehicle = typer.Option(Vehicle.crazyflie21, help="vehicle parameter set"),
+    min_battery: float = typer.Option(3.7, "--min-battery", help="refuse to take off below "
+                                                                 "this battery voltage, V"),
+    fence_margin: float = typer.Option(0.3, "--fence-margin", help="geofence: the flight "
+                                                                   "space plus this, m"),
+    max_tilt: float = typer.Option(60.0, "--max-tilt", help="stop the motors beyond this "
+                                                            "tilt, degrees"),
+    out: Path = typer.Option(None, help="output folder (default runs/hw-...)"),
+    lab: Path = LAB,
+    force: bool = typer.Option(False, "--force", help="replace OUT if it already holds a "
+                                                      "run's files"),
+):
+    """Take off, fly the reference, land; write metrics.json (with the loop's timing and any
+    safety events), flight.parquet, log.parquet (the flight-log schema) and pictures."""
+    traj, name = trajectory.value, method.value
+    try:
+        scheme = uri_scheme(uri)
+        lab_ = read_lab(lab)
+        env_ = lab_.environment(env)
+        if context is not None:
+            lab_.context_by_name(context)
+        if seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {seed}")
+        if scheme != SIM_SCHEME and seed != 0:
+            _warn(f"--seed {seed} only seeds the simulated Crazyflie; {uri} ignores it")
+        for flag, value, lo, hi in (("--min-battery", min_battery, 0.0, 5.0),
+                                    ("--fence-margin", fence_margin, 0.0, 5.0),
+                                    ("--max-tilt", max_tilt, 5.0, 179.0)):
+            if not lo <= value <= hi:
+                raise ValueError(f"{flag} {value}: give a value in [{lo}, {hi}]")
+        safety = Safety(min_battery_v=min_battery, fence_margin_m=fence_margin,
+                        max_tilt_deg=max_tilt)
+        out = out or Path("runs") / f"hw-{scheme}-env{env}-{traj}-{name}-s{seed}"
+        check_output_folder(out, "replace", force=force)
+        m = resolve_method(name, model=model, bank=bank, env=env_, lab=lab_)
+        params = get_vehicle(vehicle.value)
+        cfg = loop_config(m, lab_, params=params)
+        if traj == "line":
+            sc = training_scenario(context or "no_wind", params=params, lab=lab_)
+        else:
+            sc = environment_scenario(env, traj, corner=corner, context=context, params=params,
+                                      lab=lab_)
+        link = _open(uri, cfg, sc, seed, params)
+        link.connect()
+    except (ValueError, ImportError, ConnectionError) as exc:
+        _fail(str(exc))
+
+    def progress(s: FrameStatus):
+        if round(s.t / float(cfg.frame_dt)) % 50 == 0:  # once a second
+            err_console.print(f"t {s.t:6.1f} s  {s.phase:5s}  error {s.error_m:6.3f} m  "
+                              f"battery {s.battery_v:4.2f} V  link {100 * s.link:3.0f} %",
+                              highlight=False)
+
+    t0 = time.perf_counter()
+    try:
+        flight = fly_over_link(link, cfg, m.estimator, sc, safety=safety, progress=progress)
+    except FlightRefused as exc:
+        link.close()
+        _fail(str(exc))
+    truth = link.truth() if isinstance(link, SimCrazyflie) else None
+    link.close()
+    wall = time.perf_counter() - t0
+    meta = {"uri": uri, "env": env, "trajectory": traj, "method": name, "context": context,
+            "seed": seed, "corner": corner, "vehicle": vehicle.value, "lab": lab_.name,
+            "wall_s": round(wall, 3)}
+    field = sc.field
+    fans = [(field.fans.position_w[i], field.fans.direction_w[i])
+            for i in range(field.n_fans) if float(field.fans.outlet_speed[i]) > 0]
+    with _claim(out, "replace", force) as dest:
+        metrics = write_link_flight(
+            flight, dest, meta, params=params, has_estimate=m.has_estimate, truth=truth,
+            cfg=cfg, log_context=context or f"env{env}", fans=fans,
+            bounds=(sc.bounds_lo, sc.bounds_hi), title=f"{uri}: env {env}, {traj}, {name}",
+            lab=lab_)
+    _report(metrics, out)
+
+
+def _report(metrics: dict, out: Path) -> None:
+    timing = metrics["loop_timing_ms"]
+    if metrics["rmse_ape"] is not None:
+        console.print(f"{metrics['outcome']}: RMSE APE {metrics['rmse_ape']:.4f} m "
+                      f"({metrics['ape_of']}), max APE {metrics['max_ape']:.4f} m, "
+                      f"{metrics['duration_s']:.1f} s flown")
+    else:
+        console.print(f"{metrics['outcome']}: crashed at t = {metrics['crash_time_s']} s")
+    for ev in metrics["events"]:
+        _warn(f"t = {ev['t']:.2f} s: {ev['kind']} -> {ev['action']}: {ev['detail']}")
+    if timing["frames"]:
+        console.print(f"off-board step per frame: p50 {timing['p50_ms']:.2f} ms, p99 "
+                      f"{timing['p99_ms']:.2f} ms, max {timing['max_ms']:.2f} ms "
+                      f"({timing['frames']} frames)")
+    console.print(f"wrote {out}/metrics.json, flight.parquet, log.parquet, path3d.png, ape.png")
