@@ -11,7 +11,7 @@ schema (Parquet with the metadata embedded), with the measured residual force co
   wind contexts, one per quadrant).
 
 Usage:  python scripts/make_example_logs.py [--out DIR] [--contexts all|A,B,...] [--seeds N]
-        [--no-env3] [--mass KG]
+        [--no-env3] [--seconds S] [--mass KG]
 Deterministic for a JAX version and machine (seeded keys); takes about a minute. With
 `--contexts all --seeds 3 --no-env3 --out runs/simlogs` it writes a larger set (13 contexts x 3
 flights) to try `cnmhe select --logs` on. `--mass 2.0` flies a generic quadrotor of that mass
@@ -37,6 +37,7 @@ from cnmhe.estimation._zero import ZeroEstimator
 from cnmhe.io import write_log
 from cnmhe.logs._recorder import PacketRecorder, record_to_log, recorded_packets
 from cnmhe.sim import (
+    FRAME_DT,
     LoopConfig,
     environment_scenario,
     sim_key,
@@ -81,6 +82,9 @@ def main(argv=None) -> int:
                     help="comma-separated training contexts, or 'all' (default: the three)")
     ap.add_argument("--seeds", type=int, default=len(SEEDS), help="flights per context")
     ap.add_argument("--no-env3", action="store_true", help="skip the environment-3 figure-8")
+    ap.add_argument("--seconds", type=float, default=None,
+                    help="length of each training-line flight (s; default the line's own, "
+                         "about 14 s; longer flights hover at the line's end)")
     ap.add_argument("--mass", type=float, default=None,
                     help="fly a generic quadrotor of this mass (kg) instead of the Crazyflie")
     args = ap.parse_args(argv)
@@ -90,13 +94,16 @@ def main(argv=None) -> int:
                 else [context_by_name(c.strip()).name for c in args.contexts.split(",")])
     if args.seeds < 1:
         ap.error("--seeds must be >= 1")
+    if args.seconds is not None and not args.seconds > 0:
+        ap.error("--seconds must be > 0")
+    n_frames = None if args.seconds is None else round(args.seconds / FRAME_DT)
     args.out.mkdir(parents=True, exist_ok=True)
     cfg = LoopConfig.default() if args.mass is None else heavy_loop(args.mass)
     written = []
 
     # Training lines: one batch of flights (same length), one compile.
     cases = [(c, s) for c in contexts for s in range(args.seeds)]
-    scs = [training_scenario(c) for c, _ in cases]
+    scs = [training_scenario(c, n_frames=n_frames) for c, _ in cases]
     n = int(scs[0].ref_p.shape[0])
     rec, carry = simulate(cfg, PacketRecorder(ZeroEstimator(), n), stack_scenarios(scs),
                           sim_keys([s for _, s in cases]), batched=True, chunk_frames=300,

@@ -59,3 +59,11 @@ def test_tune_command_prints_the_validation_table(logset, tmp_path):
     assert set(s["pooled_force_rmse_n"]) == {"zero", f"lp{s['lowpass_cutoff_hz']:g}Hz".replace(
         ".", "_"), "ekf", "mhe", "tuned"}
     assert "tuned" in r.output and "pooled force RMSE on the validation logs" in r.output
+
+
+def test_tune_refuses_no_sweeps(logset, tmp_path):
+    folder = logset.paths[0].parent
+    r = CliRunner().invoke(app, ["tune", "--logs", str(folder), "--sweeps", "0", "--out",
+                                 str(tmp_path / "t")])
+    assert r.exit_code == 2 and "--sweeps 0: give at least one sweep" in r.output
+    assert not (tmp_path / "t").exists()

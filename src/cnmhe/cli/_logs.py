@@ -255,7 +255,8 @@ def _mN(v) -> str:
 
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
                           lr: float | None, holdout: int, loss: LossKind | None,
-                          config=None, init: Path | None = None) -> None:
+                          config=None, init: Path | None = None,
+                          batch: int | None = 1) -> None:
     """`cnmhe train --logs DIR --context NAME [--init TUNED]` (`config`: validation settings
     and limits; `init`: a fixed model file to start at, checked against the logs' vehicle)."""
     ls = _load_set(folder, holdout, config=config)
@@ -269,11 +270,15 @@ def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: in
         except ValueError as exc:
             _fail(str(exc))
     n_train = len(ls.train[context])
+    side = n_train if batch is None else min(batch, n_train)
+    batch = side
+    samples = -(-n_train // side)  # batches per episode
     t0 = time.perf_counter()
     with _progress() as bar:
-        task = bar.add_task(f"training {context} on {n_train} log(s) (the first compiles)",
-                            total=cfg.max_episodes * n_train)
-        res = train_on_logs(ls, context, out, cfg, init=init,
+        how = "" if side == 1 else f", {side} side by side"
+        task = bar.add_task(f"training {context} on {n_train} log(s){how} (the first "
+                            "compiles)", total=cfg.max_episodes * samples)
+        res = train_on_logs(ls, context, out, cfg, init=init, batch=batch,
                             progress=lambda m, d, n: bar.update(task, completed=d,
                                                                 description=m))
     t = Table(title=f"force RMSE on the validation logs \\[mN] ({time.perf_counter() - t0:.0f} s)")

@@ -87,6 +87,11 @@ def train_command(
                                                    "fixed model file (`cnmhe tune --logs` "
                                                    "writes OUT/models/tuned.cnmhe) instead of "
                                                    "the hand-tuned one", show_default=False),
+    log_batch: int = typer.Option(1, "--log-batch", help="with --logs: training logs flown "
+                                                        "side by side, one Adam step per packet "
+                                                        "on their mean gradient (faster per "
+                                                        "episode, learns differently; default "
+                                                        "1: one log after another)"),
     lr: float = typer.Option(None, help="Adam learning rate (default: the paper's 1e-4 for the "
                                         "window losses and logs; 0.05 for a fixed theta and "
                                         "0.01 for a network with the closed-loop loss)",
@@ -115,13 +120,17 @@ def train_command(
                              "starts at a fixed theta of its own: --start fixed)")
         if init is not None:
             check_init_file(init)
+        if log_batch < 1:
+            raise ValueError(f"--log-batch {log_batch}: give a number of logs >= 1 (1: one "
+                             "log after another)")
     except ValueError as exc:
         _fail(str(exc))
     if logs is not None:
         with _claim(out, "update"):
             train_from_log_folder(logs, context, out, episodes=episodes, net=net.value, lr=lr,
                                   holdout=holdout, loss=None if loss is None else loss.value,
-                                  config=log_limits(max_log_rows, max_log_mb), init=init)
+                                  config=log_limits(max_log_rows, max_log_mb), init=init,
+                                  batch=log_batch)
         return
     try:
         lab_ = read_lab(lab)

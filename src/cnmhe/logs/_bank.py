@@ -51,11 +51,11 @@ Progress = Callable[[str, int, int], None]
 
 
 def _train(ls: LogSet, context: str, cfg: TrainConfig, progress: Progress | None,
-           init: str | Path | None = None) -> TrainResult:
+           init: str | Path | None = None, batch: int | None = 1) -> TrainResult:
     idx = ls.train[context]
     flights = training_flights([ls.preps[i] for i in idx], [ls.names[i] for i in idx])
     return train_from_logs(flights, context, cfg, vehicle=ls.vehicle, progress=progress,
-                           init=init)
+                           init=init, batch=batch)
 
 
 def _save_model(root: Path, context: str, result: TrainResult, ls: LogSet) -> Path:
@@ -66,11 +66,13 @@ def _save_model(root: Path, context: str, result: TrainResult, ls: LogSet) -> Pa
 
 
 def train_on_logs(ls: LogSet, context: str, out: str | Path, cfg: TrainConfig, *,
-                  progress: Progress | None = None, init: str | Path | None = None) -> dict:
+                  progress: Progress | None = None, init: str | Path | None = None,
+                  batch: int | None = 1) -> dict:
     """Train `context`'s model from its logs; write OUT/models/<context>.cnmhe, its curve and
     OUT/models/<context>.logs.json (force RMSE per context on the validation logs: the
     disturbance EKF, the hand-tuned MHE and the trained NeuroMHE). `init`: a fixed model file
-    (`cnmhe tune`) to start at instead of the hand-tuned theta (`train_from_logs`)."""
+    (`cnmhe tune`) to start at instead of the hand-tuned theta; `batch`: logs flown side by
+    side (default 1: one after another; None: all; `train_from_logs`)."""
     if context not in ls.contexts:
         raise ValueError(f"--context {context!r}: no log has this label; the logs hold "
                          f"{ls.contexts}")
@@ -78,7 +80,7 @@ def train_on_logs(ls: LogSet, context: str, out: str | Path, cfg: TrainConfig, *
     out = Path(out)
     if init is not None:  # refused before any training: the file, its kind, its vehicle
         tuned_start(init, ls.vehicle, cfg.horizon, 1.0 / ESTIMATOR_RATE_HZ)
-    result = _train(ls, context, cfg, progress, init)
+    result = _train(ls, context, cfg, progress, init, batch)
     path = _save_model(out, context, result, ls)
     name, trained = model_estimator(path, ls.vehicle)
     ests = {**baseline_estimators(ls.vehicle), name: trained}

@@ -40,6 +40,7 @@ from cnmhe.learning import (
     learner,
     train,
 )
+from cnmhe.logs._batch import fly_batch, stack_flights
 from cnmhe.logs._replay import (
     ESTIMATOR_RATE_HZ,
     PreparedLog,
@@ -154,31 +155,46 @@ class LogTraining:
         cfg: the TrainConfig (its loss through `log_loss`). vehicle: the logs' vehicle.
         start: where the networks start (`hand_start`, `tuned_start`), recorded in the model
             file under training.start.
+        batch: logs flown side by side per sample (`_batch.py`: one Adam step per packet on
+            the mean gradient of the batch's logs); 1 (default): one log after another, one
+            sample per log; None: all of them, one sample per episode. Side by side is faster
+            per episode but learns differently (docs/flight_logs.md has the measurements).
     """
 
     no_update_hint = ("check that the logs' reference force is finite where their packets are "
                       "valid")
 
     def __init__(self, flights: Sequence[LogFlight], context: str, cfg: TrainConfig,
-                 vehicle: VehicleParams, start: dict | None = None):
+                 vehicle: VehicleParams, start: dict | None = None, batch: int | None = 1):
         self.flights = list(flights)
         self.start = start
         if not self.flights:
             raise ValueError(f"context {context!r}: no training logs")
+        if batch is not None and batch < 1:
+            raise ValueError(f"batch = {batch!r}: give a number of logs >= 1, or None for all "
+                             "of a context's training logs at once")
         self.cfg, self.vehicle = cfg, vehicle
         self.loss = log_loss(cfg.loss)
         self.names = (context,)
         self.label = f"{context}: "
-        self.n_samples = len(self.flights)
+        self.batch = len(self.flights) if batch is None else min(batch, len(self.flights))
+        # batch 1: one log after another (fly_chunked); more: side by side (fly_batch)
+        self.groups = ([] if self.batch == 1 else
+                       [stack_flights(self.flights[a:a + self.batch], TRAIN_CHUNK)
+                        for a in range(0, len(self.flights), self.batch)])
+        self.n_samples = len(self.flights) if self.batch == 1 else len(self.groups)
         self.mhe = MHEConfig(horizon=cfg.horizon, dt=1.0 / ESTIMATOR_RATE_HZ, vehicle=vehicle)
         self.data = {"logs": [f.digest for f in self.flights]}
 
     def run(self, sample: int, nets: list, opt_states: list
             ) -> tuple[list, list, np.ndarray]:
-        fl = self.flights[sample]
         # delay 0: a log's reference force at row k belongs to the packet of row k.
         est = learner(self.cfg, self.mhe, self.loss, nets[0], opt_states[0], delay=0)
-        st = fly_chunked(est, fl.meas, fl.info)
+        if self.batch == 1:
+            fl = self.flights[sample]
+            st = fly_chunked(est, fl.meas, fl.info)
+        else:
+            st = fly_batch(est, self.groups[sample])
         sums = np.array([[float(st.loss_sum), float(st.grad_norm_sum), int(st.n_updates)]])
         return [eqx.combine(st.params, est.static_net)], [st.opt_state], sums
 
@@ -188,6 +204,7 @@ class LogTraining:
                 "vehicle": {"mass": float(self.vehicle.mass),
                             "inertia": np.asarray(self.vehicle.inertia).tolist()},
                 "training": {"source": "logs", "loss": self.loss.kind, **start,
+                             "batch": self.batch,
                              "logs": [{"name": f.name, "frames": f.n_frames, "sha256": f.digest}
                                       for f in self.flights]}}
 
@@ -196,7 +213,7 @@ def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig
                     *, vehicle: VehicleParams, checkpoint_dir: str | Path | None = None,
                     resume: bool = False,
                     progress: Callable[[str, int, int], None] | None = None,
-                    init: str | Path | None = None) -> TrainResult:
+                    init: str | Path | None = None, batch: int | None = 1) -> TrainResult:
     """Train one model on the logs of one context.
 
     Args:
@@ -213,13 +230,15 @@ def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig
         init: a fixed model file (`cnmhe tune`) whose theta the network (or the fixed theta)
             starts at, instead of the hand-tuned one (`tuned_start` checks it: kind, horizon,
             vehicle). Either start is recorded in the model file under training.start.
+        batch: logs flown side by side (`LogTraining`; default 1: one after another; None:
+            all).
     Returns:
         TrainResult (net, curve with mean_loss / mean_grad_norm / updates per episode,
         converged, wall_s, meta for the model file).
     """
     cfg = cfg or default_log_config()
     net, start = start_network(cfg, vehicle, init)
-    source = LogTraining(flights, context, cfg, vehicle, start)
+    source = LogTraining(flights, context, cfg, vehicle, start, batch)
     (result,) = train(source, cfg, checkpoint_dir=checkpoint_dir, resume=resume,
                       progress=progress, init_nets=[net])
     return result
