@@ -40,7 +40,7 @@ from cnmhe.learning import (
     learner,
     train,
 )
-from cnmhe.logs._batch import fly_batch, stack_flights
+from cnmhe.logs._batch import fly_batch, stack_flights, strong
 from cnmhe.logs._replay import (
     ESTIMATOR_RATE_HZ,
     PreparedLog,
@@ -103,7 +103,7 @@ def fly_chunked(est: LearningNeuroMHE, meas, info, chunk: int = TRAIN_CHUNK):
     T = len(meas.valid)
     if T % chunk:
         raise ValueError(f"fly_chunked: {T} frames is not a multiple of chunk = {chunk}")
-    st = _init_jit(est, meas)
+    st = strong(_init_jit(est, meas))  # a weak start would make the second chunk compile again
     for a in range(0, T, chunk):
         cut = lambda x, a=a: x[a:a + chunk]
         st = _fly_chunk_jit(est, st, jax.tree.map(cut, meas), jax.tree.map(cut, info))
