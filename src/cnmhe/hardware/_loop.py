@@ -20,7 +20,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -90,12 +90,14 @@ class LinkFlight:
                 "p99_ms": float(np.percentile(c, 99)), "max_ms": float(c.max())}
 
 
-def _f(x) -> jax.Array:
-    return jnp.asarray(np.asarray(x, float))
+def _f(x) -> Any:
+    # NumPy where the Setpoint's fields say JAX: the compiled step takes either, and NumPy
+    # reaches it without a dispatch per field
+    return np.asarray(x, dtype=float)
 
 
 def reference_setpoint(sc: Scenario, i: int) -> Setpoint:
-    """Row i of the scenario's reference (held at its last row past the end)."""
+    """Row i of the scenario's reference (held at its last row past the end), NumPy."""
     i = min(i, int(sc.ref_p.shape[0]) - 1)
     return Setpoint(_f(sc.ref_p[i]), _f(sc.ref_v[i]), _f(sc.ref_a[i]), _f(sc.ref_j[i]),
                     _f(sc.ref_yaw[i]), _f(sc.ref_yaw_rate[i]))
@@ -144,6 +146,7 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
         LinkFlight. Raises FlightRefused (nothing flown) on a low battery or no state.
     """
     safety = safety or Safety()
+    ref = jax.tree.map(np.asarray, sc)  # the reference, read row by row: on the host, once
     dt = float(cfg.frame_dt)
     n = int(n_frames or sc.ref_p.shape[0])
     lo, hi = np.asarray(sc.bounds_lo, float), np.asarray(sc.bounds_hi, float)
@@ -152,7 +155,7 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
     last: StatePacket = wait_first_state(link)
     step = OffboardStep(cfg, estimator)
     est = step.init(last)
-    sp0 = reference_setpoint(sc, 0)
+    sp0 = reference_setpoint(ref, 0)
     step.compile(est, as_meas(last, False), frame_info(0.0, last, sp0), sp0)
 
     rows: list[tuple] = []
@@ -240,7 +243,7 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
                     k += 1
                 k = landing("state_lost", k)
                 break
-            sp = reference_setpoint(sc, k)
+            sp = reference_setpoint(ref, k)
             t0 = time.perf_counter()
             est, up, F_j, tau_j, tag_j = step(est, as_meas(last, valid),
                                               frame_info(k * dt, last, sp), sp)
