@@ -173,3 +173,17 @@ def test_cli_trains_from_the_tuned_theta(log_dir, tuned, tmp_path):
     summary = json.loads((out / "models" / "calm.logs.json").read_text())
     assert summary["start"]["model"] == str(tuned)
     assert "started at the tuned theta" in r.output
+
+
+def test_replay_keeps_two_models_of_one_name_apart(log_dir, tuned, tmp_path):
+    """A tuned theta and a network trained from it share kind and context names often (two
+    runs of one context): replay numbers the second instead of dropping the first."""
+    log = sorted(log_dir.glob("calm_*.parquet"))[0]
+    r = runner.invoke(app, ["replay", str(log), "--model", str(tuned), "--model", str(tuned),
+                            "--out", str(tmp_path / "r")])
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    names = summary["estimators"]
+    assert "fixed-tuned" in names and "fixed-tuned-2" in names
+    rmse = summary["flights"][0]["rmse"]
+    assert rmse["fixed-tuned"] == rmse["fixed-tuned-2"]

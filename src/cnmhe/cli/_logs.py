@@ -185,6 +185,9 @@ def replay_command(
         seen: dict[str, set] = {}
         for m in model or []:
             name, est = model_estimator(m, vehicle, exact=exact)
+            base, k = name, 2
+            while name in ests:  # two files of one kind and context: keep both, numbered
+                name, k = f"{base}-{k}", k + 1
             ests[name], seen[name] = est, training_digests(m)
         if bank is not None:
             name, est = bank_estimator_from_folder(bank, vehicle, exact=exact,
