@@ -1,6 +1,7 @@
 """`cnmhe hw check` and `cnmhe hw fly` over sim://, their refusals at the boundary, and the
 flight written as `cnmhe fly` writes one (metrics.json, flight.parquet, log.parquet)."""
 
+import importlib.util
 import json
 
 import pytest
@@ -41,6 +42,15 @@ def test_bad_arguments_are_refused_naming_the_option(args, message, tmp_path):
     assert res.exit_code == 2, res.output
     assert message in " ".join(res.output.split()), res.output
     assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+@pytest.mark.skipif(importlib.util.find_spec("cflib") is not None, reason="cflib installed")
+def test_a_radio_uri_without_cflib_says_how_to_install_it(tmp_path):
+    res = runner.invoke(app, ["hw", "fly", "--uri", "radio://0/80/2M/E7E7E7E7E7",
+                              "--trajectory", "hover", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "pip install 'contextual-neuromhe[hardware]'" in " ".join(res.output.split())
+    assert not (tmp_path / "o").exists()
 
 
 def test_full_is_not_a_link_method(tmp_path):

@@ -143,3 +143,22 @@ def test_safety_limits_are_checked_when_built():
         Safety(max_tilt_deg=500)
     with pytest.raises(ValueError, match=r"Safety.state_timeout_s = -1"):
         Safety(state_timeout_s=-1)
+
+
+def test_second_interrupt_while_landing_stops_the_motors(setup):
+    seen = []
+
+    def progress(status):
+        if status.phase == "fly" and status.t >= 2.0 and not seen:
+            seen.append(status.t)
+            raise KeyboardInterrupt
+        if status.phase == "land" and status.t >= 2.5 and len(seen) == 1:
+            seen.append(status.t)
+            raise KeyboardInterrupt
+
+    link, flight = _fly(setup, progress=progress)
+    assert flight.outcome == "stopped: interrupt"
+    assert [ev.kind for ev in flight.events] == ["interrupt", "interrupt"]
+    assert [ev.action for ev in flight.events] == ["land", "stop"]
+    assert _calls(link) == ["land", "stop"]
+    assert dict(link.calls)["stop"] == pytest.approx(2.5, abs=DT / 2)
