@@ -73,10 +73,11 @@ def short_flight():
     lab = default_lab()
     m = resolve_method("base", lab=lab)
     cfg = loop_config(m, lab)
-    sc = environment_scenario(3, "hover", n_frames=100, lab=lab)
+    sc = environment_scenario(3, "hover", n_frames=250, lab=lab)  # the safety tests' shapes
     link = SimCrazyflie(cfg, sc, seed=1)
     link.connect()
-    return fly_over_link(link, cfg, m.estimator, sc), link.truth(), cfg, sc, lab
+    flight = fly_over_link(link, cfg, m.estimator, sc, n_frames=100)
+    return flight, link.truth(), cfg, sc, lab
 
 
 @pytest.mark.parametrize("with_truth", [True, False])
@@ -96,7 +97,10 @@ def test_written_like_cnmhe_fly_and_the_log_reads_back(short_flight, tmp_path, w
     assert t["frames"] == 100 and t["p50_ms"] <= t["p99_ms"] <= t["max_ms"]
     assert on_disk["rmse_ape"] == pytest.approx(metrics["rmse_ape"]) and metrics["rmse_ape"] > 0
     log = read_log(tmp_path / "log.parquet")  # validated on the way in
-    assert len(log.t) == 100 and log.meta.context == "no_wind"
+    assert len(log.t) == len(flight.t) and log.meta.context == "no_wind"
+    # cut short at 2 s in the air, the flight landed before the motors stopped
+    assert (flight.phase[:100] == "fly").all() and (flight.phase[100:] == "land").all()
+    assert len(flight.t) > 100 and truth.p_w[len(flight.t) - 1, 2] < 0.03
 
 
 @pytest.mark.slow

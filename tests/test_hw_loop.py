@@ -1,9 +1,11 @@
 """The off-board loop over the simulated Crazyflie (sim://): the same flight as `cnmhe fly`,
 compiled once, and its records."""
 
+import jax
 import numpy as np
 import pytest
 
+from cnmhe.dynamics import crazyflie21
 from cnmhe.experiments import fly_one, loop_config, resolve_method
 from cnmhe.hardware import SimCrazyflie, fly_over_link, sim_programs
 from cnmhe.hardware._records import link_log, link_record
@@ -36,15 +38,18 @@ def test_sim_link_flies_the_closed_loops_flight(mhe_pair):
     # The vehicle side is sim.onboard_frame between the simulator's radio links and the off-board
     # side the closed loop's own code, with the same frame keys: the same flight, to round-off.
     ref, flight, link = mhe_pair
-    rec = link_record(flight, link.truth())
+    rec = jax.tree.map(lambda x: x[:FRAMES], link_record(flight, link.truth()))
     assert flight.outcome == "completed" and flight.events == []
-    assert len(flight.t) == FRAMES
+    assert (flight.phase[:FRAMES] == "fly").all()
     np.testing.assert_allclose(rec.p_w, ref.record.p_w, atol=1e-9)
     np.testing.assert_allclose(rec.F_est_w, ref.record.F_est_w, atol=1e-9)
     np.testing.assert_allclose(rec.F_true_w, ref.record.F_true_w, atol=1e-9)
     np.testing.assert_array_equal(rec.downlink_ok, ref.record.downlink_ok)
-    np.testing.assert_array_equal(link.uplink_delivered(), ref.record.uplink_ok)
+    np.testing.assert_array_equal(rec.uplink_ok, ref.record.uplink_ok)
     assert rec.p_w[-1, 2] > 0.4  # it rose: the flight is not a trivial one on the floor
+    # the reference ends at 3 s in the air: the vehicle lands on its own, then stops
+    assert (flight.phase[FRAMES:] == "land").all() and link.calls[-1][0] == "stop"
+    assert link.truth().p_w[-1, 2] < 0.03
 
 
 def test_nothing_recompiles_in_the_loop(mhe_pair):
@@ -58,10 +63,9 @@ def test_nothing_recompiles_in_the_loop(mhe_pair):
 
 def test_flight_log_is_in_the_schema_and_holds_the_packets(mhe_pair, lab):
     _, flight, _ = mhe_pair
-    from cnmhe.dynamics import crazyflie21
     log = link_log(flight, crazyflie21(), "no_wind", source="test")
     validate_log(log)
-    assert len(log.t) == FRAMES
+    assert len(log.t) == len(flight.t)
     # row k is the packet held in frame k: frame 0 holds the vehicle's initial packet (one
     # frame of latency: nothing has arrived yet)
     assert not log.valid[0] and log.valid[5]

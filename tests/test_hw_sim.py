@@ -15,7 +15,8 @@ from cnmhe.world import default_lab
 def world():
     lab = default_lab()
     cfg = loop_config(resolve_method("base", lab=lab), lab)
-    return cfg, environment_scenario(3, "hover", n_frames=50, lab=lab)
+    # 250 rows, as the safety tests' hover: the same shapes reuse the vehicle's compiled frame
+    return cfg, environment_scenario(3, "hover", n_frames=250, lab=lab)
 
 
 def test_take_off_and_land_on_its_own(world):

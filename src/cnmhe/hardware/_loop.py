@@ -32,6 +32,8 @@ from cnmhe.hardware._offboard import OffboardStep, as_meas, frame_info
 from cnmhe.hardware._safety import FlightRefused, Safety
 from cnmhe.sim import LoopConfig, Scenario, command
 
+_AIRBORNE_M = 0.1  # m above the floor: a flight that ends higher lands before its motors stop
+
 
 class SafetyEvent(NamedTuple):
     """t (s, vehicle clock), kind ("geofence", "state_lost", "tilt", "interrupt"), what was
@@ -140,7 +142,8 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
         estimator: the method's disturbance estimator (compiled here, before take-off).
         sc: the flight: its reference rows (one per frame) and flight space (the geofence).
         safety: the limits (default `Safety()`).
-        n_frames: frames to fly (default the reference's rows).
+        n_frames: frames of the reference to fly (default all its rows); a flight cut short
+            in the air lands before its motors stop.
         progress: called every frame with a FrameStatus (it may raise KeyboardInterrupt).
     Returns:
         LinkFlight. Raises FlightRefused (nothing flown) on a low battery or no state.
@@ -256,7 +259,10 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
             link.wait_frame()
             k += 1
         else:
-            link.stop()  # the reference ended on the floor: motors off
+            if float(last.p_w[2]) > floor_z + _AIRBORNE_M:  # cut short (n_frames) in the air
+                k = landing("", k)
+            else:
+                link.stop()  # the reference ended on the floor: motors off
     except KeyboardInterrupt:
         events.append(SafetyEvent(k * dt, "interrupt", "land", "Ctrl-C: landing"))
         if len(rows) == k:  # frame k's record was not written: write it now
