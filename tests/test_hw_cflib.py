@@ -11,10 +11,12 @@ import pytest
 
 from cnmhe.control import Setpoint
 from cnmhe.dynamics import RotorGeometry, crazyflie21
-from cnmhe.hardware import VehicleLink
+from cnmhe.experiments import loop_config, resolve_method
+from cnmhe.hardware import VehicleLink, fly_over_link
 from cnmhe.hardware._cflib import LOG_PAYLOAD_BYTES, TYPE_BYTES, CflibLink
 from cnmhe.io import ThrustMap
-from cnmhe.sim import Uplink
+from cnmhe.sim import Uplink, environment_scenario
+from cnmhe.world import default_lab
 
 # The firmware's table of contents for the variables the adapter may ask for: their stored types.
 TOC = {"stateEstimate": {n: "float" for n in ("x", "y", "z", "vx", "vy", "vz", "qw", "qx", "qy",
@@ -276,3 +278,44 @@ def test_check_reports_decks_estimator_and_battery(connected):
     cf.params["stabilizer.estimator"] = "1"
     items = {name: (ok, detail) for name, ok, detail in link.check()}
     assert not items["positioning deck"][0] and not items["estimator"][0]
+
+
+def test_a_flight_over_the_adapter_streams_setpoints_at_50_hz_then_lands():
+    # A fake vehicle that tracks every setpoint perfectly: each frame it logs the last
+    # full-state position. The loop over the adapter: 50 Hz setpoints, then the high-level
+    # landing (the 3 s reference ends in the air), then the motors' stop.
+    clock = FakeClock()
+    lib, state = fake_cflib(clock)
+    pos = [np.array([0.2, 0.2, 0.0])]
+
+    def sleep(dt):
+        clock.sleep(dt)
+        cf = state.cf
+        for _, what, args in cf.calls[-1:]:
+            if what == "full_state":
+                pos[0] = np.asarray(args[0], float)
+            elif what == "land":
+                pos[0] = np.array([pos[0][0], pos[0][1], args[0]])
+        x, y, z = pos[0]
+        cf.emit(int(clock.t * 1000), _values(**{"stateEstimate.x": x, "stateEstimate.y": y,
+                                                "stateEstimate.z": z, "gyro.x": 0.0,
+                                                "gyro.y": 0.0, "gyro.z": 0.0}))
+
+    link = CflibLink("radio://0/80/2M/E7E7E7E7E7", crazyflie21(), cflib=lib, clock=clock,
+                     sleep=sleep)
+    link.connect()
+    sleep(0.01)  # the vehicle streams its state on the floor
+    lab = default_lab()
+    m = resolve_method("base", lab=lab)
+    cfg = loop_config(m, lab)
+    sc = environment_scenario(3, "hover", n_frames=250, lab=lab)
+    flight = fly_over_link(link, cfg, m.estimator, sc, n_frames=150)
+    whats = [w for _, w, _ in state.cf.calls]
+    assert whats[:150] == ["full_state"] * 150
+    assert whats[150:152] == ["notify_stop", "land"] and whats[-1] == "stop"
+    t = np.array([c[0] for c in state.cf.calls[:150]])
+    np.testing.assert_allclose(np.diff(t), 0.02)  # 50 Hz on the frame clock
+    # what was sent is the reference (base: no feed-forward), tracked by the fake
+    sent_p = np.array([c[2][0] for c in state.cf.calls[:150]])
+    np.testing.assert_allclose(sent_p, np.asarray(sc.ref_p)[:150], atol=1e-12)
+    assert flight.outcome == "completed" and flight.valid[1:150].all()
