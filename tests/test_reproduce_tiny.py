@@ -3,17 +3,13 @@ one short training episode. It trains, builds V and the banks, flies every metho
 report; the same command twice gives the same numbers; the artifacts hold what they should."""
 
 import json
-import os
-import shlex
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
-from cnmhe.cli import app
 from cnmhe.contextual._bank import load_bank
 from cnmhe.experiments._reproduce import METHODS, reproduce
-from test_readme_commands import REPRODUCE, SMALL, readme_commands
+from test_readme_commands import REPRODUCE, SMALL, readme_commands, run_as_typed
 
 TINY = dict(quick=True, seeds=2, executor="serial", contexts=["no_wind", "headwind_high"],
             envs=[3], trajectories=["square"], episodes=1, samples=1, windows=2, budget=2,
@@ -25,13 +21,8 @@ def runs(tmp_path_factory):
     """Run a is the README's `cnmhe reproduce` line as a user types it (with the small options
     of test_readme_commands, which are TINY's); run b the same through the library."""
     user = tmp_path_factory.mktemp("user")
-    cwd = os.getcwd()
-    os.chdir(user)
-    try:
-        r = CliRunner().invoke(app, [*shlex.split(REPRODUCE)[1:], *SMALL[REPRODUCE]])
-    finally:
-        os.chdir(cwd)
-    assert r.exit_code == 0, r.output
+    code, output = run_as_typed(REPRODUCE, SMALL[REPRODUCE], user)
+    assert code == 0, output[-3000:]
     a = user / "runs" / "reproduce"
     b = tmp_path_factory.mktemp("run_b")
     return a, json.loads((a / "manifest.json").read_text()), b, reproduce(b, **TINY)
