@@ -51,18 +51,21 @@ def main(argv: list[str]) -> int:
     pytest = [sys.executable, "-X", "faulthandler", "-m", "pytest"]
     with tempfile.TemporaryDirectory() as tmp:
         junit = Path(tmp) / "junit.xml"
+        # the README's commands, run as processes by both workers, share one fresh cache
+        os.environ["CNMHE_TEST_COMMAND_CACHE"] = str(Path(tmp) / "commands-jax-cache")
         rc = subprocess.call([*pytest, "-n", WORKERS, "--dist", "loadfile",
-                              "--max-worker-restart", "2",
-                              f"--junitxml={junit}", *argv], cwd=ROOT)
+                              "--no-loadscope-reorder", "--max-worker-restart", "2",
+                              f"--junitxml={junit}", *argv],
+                             cwd=ROOT)
         if rc == 0 or not junit.is_file():
             return rc
         bad = failures(junit)
-    crashed = sorted({f for f, c in bad if c})
-    if not crashed or any(f not in crashed for f, _ in bad):
-        return rc  # a real failure (or none that a crash explains)
-    print(f"a worker died by a signal in {', '.join(crashed)}; running those files once more",
-          file=sys.stderr)
-    return subprocess.call([*pytest, *crashed, *argv], cwd=ROOT)
+        crashed = sorted({f for f, c in bad if c})
+        if not crashed or any(f not in crashed for f, _ in bad):
+            return rc  # a real failure (or none that a crash explains)
+        print(f"a worker died by a signal in {', '.join(crashed)}; running those files once "
+              "more", file=sys.stderr)
+        return subprocess.call([*pytest, *crashed, *argv], cwd=ROOT)
 
 
 if __name__ == "__main__":

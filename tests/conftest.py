@@ -31,11 +31,15 @@ settings.register_profile("ci", max_examples=40, deadline=None)
 settings.load_profile("ci")
 
 # The longest files first (measured, cold): `make test` deals whole files to two workers in
-# collection order, and a long file dealt last would run alone at the end.
-LONGEST_FIRST = ["test_readme_commands.py", "test_reproduce_tiny.py", "test_closed_loop.py",
-                 "test_closed_loop_grad.py", "test_log_training.py", "test_executor.py"]
+# collection order, and a long file dealt last would run alone at the end. The tiny reproduction
+# goes last: by then the README's commands have compiled the loops it shares with them.
+LONGEST_FIRST = ["test_readme_commands.py", "test_closed_loop.py", "test_closed_loop_grad.py",
+                 "test_log_training.py", "test_log_batch.py", "test_executor.py"]
+LAST = ["test_reproduce_tiny.py"]
 
 
 def pytest_collection_modifyitems(session, config, items):
     rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: files keep order
+    rank |= {name: len(LONGEST_FIRST) + 1 + i for i, name in enumerate(LAST)}
+    middle = len(LONGEST_FIRST)
+    items.sort(key=lambda item: rank.get(item.path.name, middle))  # stable: files keep order

@@ -1,8 +1,8 @@
 """Every command of the README, run as a user types it, in README order, in one scratch folder.
 
 Each command is its own process, as in a shell (`cnmhe` is the installed command). The commands
-of one run share a fresh compilation cache in the scratch folder, as a user's second command
-reuses the loops the first compiled; nothing from an earlier run is read.
+of one test run share a fresh compilation cache, as a user's second command reuses the loops the
+first compiled; nothing from an earlier run is read.
 
 Each README line is run with its own words plus a few options appended that make it small (one
 training episode of one flight, two or three contexts, one seed); an option given twice takes
@@ -101,8 +101,10 @@ def scratch(tmp_path_factory):
 
 
 def user_env(cwd: Path) -> dict[str, str]:
-    """The environment of a user's shell in `cwd`: the run's own compilation cache."""
-    return {**os.environ, "CNMHE_JAX_CACHE": str(cwd / ".jax-cache")}
+    """The environment of a user's shell in `cwd`, with a compilation cache of this test run
+    only: CNMHE_TEST_COMMAND_CACHE (set by `make test` for all its workers) or one in `cwd`."""
+    cache = os.environ.get("CNMHE_TEST_COMMAND_CACHE") or str(cwd / ".jax-cache")
+    return {**os.environ, "CNMHE_JAX_CACHE": cache}
 
 
 def installed(command: str) -> str:
