@@ -18,14 +18,17 @@ TINY = dict(quick=True, seeds=2, executor="serial", contexts=["no_wind", "headwi
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Run a is the README's `cnmhe reproduce` line as a user types it (with the small options
-    of test_readme_commands, which are TINY's); run b the same through the library."""
-    user = tmp_path_factory.mktemp("user")
-    code, output = run_as_typed(REPRODUCE, SMALL[REPRODUCE], user)
-    assert code == 0, output[-3000:]
-    a = user / "runs" / "reproduce"
-    b = tmp_path_factory.mktemp("run_b")
-    return a, json.loads((a / "manifest.json").read_text()), b, reproduce(b, **TINY)
+    """Runs a and b are the README's `cnmhe reproduce` line as a user types it (with the small
+    options of test_readme_commands, which are TINY's), in two folders, each its own process."""
+    out = []
+    for name in ("user", "user_b"):
+        user = tmp_path_factory.mktemp(name)
+        code, output = run_as_typed(REPRODUCE, SMALL[REPRODUCE], user)
+        assert code == 0, output[-3000:]
+        out.append(user / "runs" / "reproduce")
+    a, b = out
+    return (a, json.loads((a / "manifest.json").read_text()),
+            b, json.loads((b / "manifest.json").read_text()))
 
 
 def test_the_readme_line_is_the_tiny_configuration():
