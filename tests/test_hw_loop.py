@@ -14,6 +14,7 @@ from cnmhe.sim import environment_scenario
 from cnmhe.world import default_lab
 
 FRAMES = 150  # 3 s: the rise of a hover and the start of its hold
+PROGRAMS_BEFORE = []  # the simulated vehicle's compiled frames before the link flight
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +29,7 @@ def mhe_pair(lab):
     cfg = loop_config(m, lab)
     sc = environment_scenario(3, "hover", n_frames=FRAMES, lab=lab)
     ref = fly_one(m, sc, 7, cfg=cfg)
+    PROGRAMS_BEFORE.append(sim_programs())  # other tests in this process may have compiled
     link = SimCrazyflie(cfg, sc, seed=7)
     link.connect()
     flight = fly_over_link(link, cfg, m.estimator, sc)
@@ -55,7 +57,7 @@ def test_sim_link_flies_the_closed_loops_flight(mhe_pair):
 def test_nothing_recompiles_in_the_loop(mhe_pair):
     _, flight, _ = mhe_pair
     assert flight.programs == 1  # the off-board step: compiled before take-off, reused
-    assert sim_programs() == 1  # the simulated vehicle's frame
+    assert sim_programs() - PROGRAMS_BEFORE[0] <= 1  # the vehicle's frame: once at most
     timing = flight.timing()
     assert timing["frames"] == FRAMES
     assert 0 < timing["p50_ms"] <= timing["p99_ms"] <= timing["max_ms"]
