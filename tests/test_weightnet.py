@@ -14,9 +14,13 @@ from cnmhe.learning import (
     LossConfig,
     PaperLoss,
     SupervisedLoss,
+    ConstantNet,
     WeightNet,
+    as_weightnet,
     blend_target,
+    build_net,
     chain_rule,
+    constant_part,
 )
 from test_mhe_data import CFG, DT, MODEL, N, fly, quick_jit, run_flight, sensitivity, solve, take
 
@@ -34,6 +38,26 @@ def test_shapes_and_initial_theta():
         np.testing.assert_allclose(theta, theta0, rtol=0.05)  # starts at the documented default
     exact = WeightNet(jax.random.PRNGKey(0), theta0, WM, init_scale=0.0)
     np.testing.assert_allclose(theta_of(exact, jnp.ones(6)), theta0, rtol=1e-10)
+
+
+def test_a_fixed_theta_as_a_weightnet_has_the_same_output_and_gradient():
+    theta = default_theta() * np.linspace(0.5, 0.9, 25)
+    fixed = build_net("fixed", None, WM, theta0=theta)
+    assert isinstance(fixed, ConstantNet)
+    carrier = as_weightnet(fixed, "heading_free")
+    trained = build_net("weightnet", jax.random.key(3), WM, features="heading_free")
+    # same skeleton (static fields included) as the network stage: one compiled program
+    assert jax.tree.structure(carrier) == jax.tree.structure(trained)
+    feats = jax.random.normal(jax.random.key(1), (5, 6)) * 3.0
+    for f in feats:  # the same bits whatever the input
+        assert np.array_equal(np.asarray(carrier(f)), np.asarray(fixed(f)))
+    w = jnp.linspace(-1.0, 1.0, 25)
+    loss = lambda net, f: jnp.sum(w * jnp.log(WM(net(f))))
+    g_fixed = jax.grad(loss)(fixed, feats[0])
+    g_carrier = jax.grad(loss)(carrier, feats[0])
+    np.testing.assert_allclose(constant_part(g_carrier), g_fixed.z, rtol=1e-14, atol=0)
+    assert np.any(np.asarray(g_fixed.z) != 0)
+    assert as_weightnet(trained) is trained
 
 
 def test_scaled_net_has_unit_raw_outputs():

@@ -42,7 +42,16 @@ from cnmhe.estimation import DownlinkMeas, MHEConfig, NeuroMHE, WeightMap, featu
 from cnmhe.experiments._bands import force_diagnostics
 from cnmhe.experiments._labloop import lab_loop
 from cnmhe.experiments._seeds import stop_seed, train_seed
-from cnmhe.learning import TrainConfig, TrainResult, build_net, cap_log_change, train
+from cnmhe.learning import (
+    ConstantNet,
+    TrainConfig,
+    TrainResult,
+    as_weightnet,
+    build_net,
+    cap_log_change,
+    constant_part,
+    train,
+)
 from cnmhe.sim import (
     ROUTE_FRAMES,
     route_scenario,
@@ -136,8 +145,13 @@ class ClosedLoopTraining:
                                    for j in range(k)])
         self.last_change = np.zeros(len(self.contexts))
 
+    def flown(self, net):
+        """The network as it flies: a fixed theta as the WeightNet of the same output
+        (`as_weightnet`), so that both stages share their compiled flights and gradient."""
+        return as_weightnet(net, self.cfg.features)
+
     def estimators(self, nets: list, repeat: int = 1):
-        return stack_estimators([NeuroMHE(self.mhe, self.wm, n) for n in nets
+        return stack_estimators([NeuroMHE(self.mhe, self.wm, self.flown(n)) for n in nets
                                  for _ in range(repeat)])
 
     def run(self, sample: int, nets: list, opt_states: list
@@ -153,11 +167,14 @@ class ClosedLoopTraining:
             # route's windows) however many contexts train together.
             mine = np.flatnonzero(wins.flight == i)
             pick = partial(_take, idx=mine)
-            per_window = stack_estimators([NeuroMHE(self.mhe, self.wm, nets[i])] * mine.size)
+            per_window = stack_estimators([NeuroMHE(self.mhe, self.wm, self.flown(nets[i]))]
+                                          * mine.size)
             tr, rest = eqx.partition(per_window, _trainable(per_window))
             L, g = window_value_and_grad(tr, rest, self.loop, pick(wins.scenario),
                                          pick(wins.carry), wins.k0[mine], self.cfg.loss.tau_v)
             L, grads = np.asarray(L), g.net
+            if isinstance(nets[i], ConstantNet):  # its z is the carrier's last bias
+                grads = eqx.tree_at(lambda n: n.z, nets[i], constant_part(grads))
             finite = np.isfinite(L) & np.all(np.stack(
                 [np.all(np.isfinite(np.asarray(a)).reshape(a.shape[0], -1), 1)
                  for a in jax.tree.leaves(grads)]), 0)

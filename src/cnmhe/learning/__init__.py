@@ -17,7 +17,14 @@ from cnmhe.learning._loss import (
     blend_target,
     chain_rule,
 )
-from cnmhe.learning._nets import ConstantNet, build_net, net_spec, skeleton_from_meta
+from cnmhe.learning._nets import (
+    ConstantNet,
+    as_weightnet,
+    build_net,
+    constant_part,
+    net_spec,
+    skeleton_from_meta,
+)
 from cnmhe.learning._online import LearningNeuroMHE, LearnState
 from cnmhe.learning._optim import ClippedAdam, cap_log_change
 from cnmhe.learning._trainer import (
@@ -36,7 +43,7 @@ from cnmhe.learning._weightnet import WeightNet
 
 __all__ = [
     "CLOSED_LOOP_LR", "LOSS_KINDS", "PAPER_LR", "STARTS", "BlendLoss", "ClippedAdam",
-    "ConstantNet", "Eq9",
+    "ConstantNet", "Eq9", "as_weightnet", "constant_part",
     "ForceLoss",
     "LearnState", "LearningNeuroMHE", "LossConfig", "LossKind", "PaperLoss", "SupervisedLoss",
     "TrainConfig", "TrainResult", "TrainingSource", "WeightNet", "WindowLoss", "blend_target",

@@ -27,6 +27,24 @@ class ConstantNet(eqx.Module):
         return self.z * jnp.asarray(self.scale)
 
 
+def as_weightnet(net, features: str = "paper"):
+    """`net` as a WeightNet that gives the same raw output o for any input: a ConstantNet
+    becomes hidden layers and last weights of zero and last bias z (o = (0 h + z) scale, the
+    same bits). Its last bias's gradient is then the gradient in z. A fixed theta and a network
+    with the same `features` thus fly and differentiate one compiled program. A WeightNet is
+    returned as it is."""
+    if not isinstance(net, ConstantNet):
+        return net
+    w = WeightNet(jax.random.key(0), out_scale=net.scale, features=features)
+    w = jax.tree.map(jnp.zeros_like, w)
+    return eqx.tree_at(lambda m: m.layers[2].bias, w, net.z)
+
+
+def constant_part(grads):
+    """The ConstantNet-shaped part of an `as_weightnet` carrier's gradient: its last bias."""
+    return grads.layers[2].bias
+
+
 def build_net(kind: str, key, wm: WeightMap, dt: float = 0.02, *, theta0=None,
               features: str = "paper"):
     """A network of `kind` ("weightnet" or "fixed") that starts at theta0 (default the
