@@ -7,9 +7,11 @@ the README commands' order hold. A worker that dies by a signal (seen, rarely: a
 libgcc's unwinder during XLA work) is not a test failure: the files it was running are run once
 more, in one process, and the run says so. Any other failure fails the run at once.
 
-The persistent compilation cache is off here (CNMHE_JAX_CACHE="", unless it is set): CI starts
-cold, so the suite is measured cold, and no run reads what an earlier or a killed run wrote
-(twice a process aborted while loading a cached multi-device replay that a fresh compile ran).
+The persistent compilation cache is a fresh folder of this run (CNMHE_JAX_CACHE, unless it is
+set), shared by both workers and the README's commands: the run starts cold, as CI does, and no
+run reads what an earlier or a killed run wrote; inside the run, a program that one process
+compiled (a closed-loop gradient: about 90 s) is loaded by the next that needs it, as on a
+user's machine.
 """
 
 from __future__ import annotations
@@ -47,12 +49,13 @@ def test_file(classname: str) -> str:
 
 
 def main(argv: list[str]) -> int:
-    os.environ.setdefault("CNMHE_JAX_CACHE", "")
     pytest = [sys.executable, "-X", "faulthandler", "-m", "pytest"]
     with tempfile.TemporaryDirectory() as tmp:
         junit = Path(tmp) / "junit.xml"
-        # the README's commands, run as processes by both workers, share one fresh cache
-        os.environ["CNMHE_TEST_COMMAND_CACHE"] = str(Path(tmp) / "commands-jax-cache")
+        # the workers and the README's commands (processes of their own) share one fresh cache
+        os.environ.setdefault("CNMHE_JAX_CACHE", str(Path(tmp) / "jax-cache"))
+        os.environ["CNMHE_TEST_COMMAND_CACHE"] = os.environ["CNMHE_JAX_CACHE"] or str(
+            Path(tmp) / "commands-jax-cache")
         rc = subprocess.call([*pytest, "-n", WORKERS, "--dist", "loadfile",
                               "--no-loadscope-reorder", "--max-worker-restart", "2",
                               f"--junitxml={junit}", *argv],

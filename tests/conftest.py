@@ -30,11 +30,15 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 settings.register_profile("ci", max_examples=40, deadline=None)
 settings.load_profile("ci")
 
-# The longest files first (measured, cold): `make test` deals whole files to two workers in
-# collection order, and a long file dealt last would run alone at the end. The tiny reproduction
-# goes last: by then the README's commands have compiled the loops it shares with them.
-LONGEST_FIRST = ["test_readme_commands.py", "test_closed_loop.py", "test_closed_loop_grad.py",
-                 "test_log_training.py", "test_log_batch.py", "test_executor.py"]
+# The longest files first (measured, cold, in one process: the README's chains 9, 8 and 5 min,
+# then 3 min down to 30 s): `make test` deals whole files to two workers in this order, and a
+# long file dealt last would run alone at the end. The tiny reproduction goes last: by then the
+# README's commands have compiled the loops it shares with them.
+LONGEST_FIRST = ["test_readme_commands.py", "test_readme_train.py", "test_readme_select.py",
+                 "test_closed_loop_grad.py", "test_log_training.py", "test_closed_loop.py",
+                 "test_train_init.py", "test_replay_batch.py", "test_mhe_vjp.py",
+                 "test_packet_loss_bank.py", "test_link_latency.py", "test_checkpoints.py",
+                 "test_plant.py", "test_hw_cli.py", "test_camera_path.py"]
 LAST = ["test_reproduce_tiny.py"]
 
 

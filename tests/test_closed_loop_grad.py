@@ -1,6 +1,8 @@
 """The closed-loop loss's gradient (reverse mode through plant, sensors, EKF, Lee controller,
 link and the MHE's KKT derivative) against central finite differences of the same rollout loss,
-for a fixed theta and for a heading-free weight network, in the calibrated lab.
+for a fixed theta and for a heading-free weight network, in the calibrated lab. The fixed theta
+is flown as the trainer flies it: as the WeightNet of the same output (`as_weightnet`), so both
+checks run one compiled gradient.
 
 Two 2 s windows of the tailwind_high route (4-6 s: climbing into the jet; 16-18 s: crossing
 it), flown as one batch of two: the programs `cnmhe train --windows 2` compiles, so the suite
@@ -14,7 +16,7 @@ import pytest
 
 from cnmhe.estimation import MHEConfig, NeuroMHE, WeightMap
 from cnmhe.experiments._labloop import lab_loop
-from cnmhe.learning import build_net
+from cnmhe.learning import as_weightnet, build_net, constant_part
 from cnmhe.sim import route_scenario, sim_keys, stack_estimators, stack_scenarios
 from cnmhe.sim._windows import window_starts, window_value_and_grad, window_values
 
@@ -58,8 +60,9 @@ def _check(loop, net, rel_tol=1e-4):
 
 
 def test_fixed_theta_gradient_matches_finite_differences(loop):
-    grad, _ = _check(loop, build_net("fixed", jax.random.key(0), WeightMap()))
-    g = np.asarray(grad.net.z)
+    fixed = build_net("fixed", jax.random.key(0), WeightMap())
+    grad, _ = _check(loop, as_weightnet(fixed, "heading_free"))
+    g = np.asarray(constant_part(grad.net))
     # on the camera path the torque estimate reaches nothing: the rotational block's own
     # weights (its P, R of omega, Q of d_t) get exactly no gradient
     assert np.all(g[:, [6, 7, 8, 9, 10, 11, 15, 16, 17, 22, 23, 24]] == 0.0)

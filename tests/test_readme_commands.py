@@ -8,6 +8,11 @@ Each README line is run with its own words plus a few options appended that make
 training episode of one flight, two or three contexts, one seed); an option given twice takes
 its last value, so the README's words are all exercised. A README command without an entry
 here fails `test_every_readme_command_is_covered`, so a new command cannot go untested.
+
+The commands fall into three chains that share no files (CHAINS), each in README order in its
+own scratch folder: this file runs the first, tests/test_readme_train.py and
+tests/test_readme_select.py the others, so that `make test`'s two workers can run them side by
+side (the cores are the limit; the shared cache keeps what either compiled).
 """
 
 import glob
@@ -85,9 +90,36 @@ def readme_commands() -> list[str]:
 REPRODUCE = "cnmhe reproduce --out runs/reproduce"
 
 
+# run, as typed, by the first run of tests/test_reproduce_tiny.py (whose checks need it)
+REPRODUCE = "cnmhe reproduce --out runs/reproduce"
+
+# The chains other than "basics" (commands that read what an earlier one wrote stay together);
+# every other command but REPRODUCE is in "basics".
+TRAIN_CHAIN = [
+    "cnmhe train --context headwind_high --out runs/bank",
+    "cnmhe train --context all --episodes 8 --out runs/bank",
+    "cnmhe fly --env 1 --trajectory square --method neuromhe "
+    "--model runs/bank/models/headwind_high.cnmhe",
+]
+SELECT_CHAIN = [
+    "cnmhe select --budget 3 --out runs/bank3",
+    "cnmhe select --budget 3 --full --out runs/bank13",
+    "cnmhe table runs/bank13",
+    "cnmhe recognition runs/bank13",
+    "cnmhe fly --env 1 --trajectory square --method k --bank runs/bank13",
+]
+CHAINS = {"train": TRAIN_CHAIN, "select": SELECT_CHAIN,
+          "basics": [c for c in SMALL if c not in {REPRODUCE, *TRAIN_CHAIN, *SELECT_CHAIN}]}
+
+
 def test_every_readme_command_is_covered():
     assert readme_commands() == [c for c in SMALL if c in readme_commands()]
     assert set(readme_commands()) == set(SMALL)
+    # every command in exactly one chain (or the reproduction's test), each chain in README order
+    chained = [c for chain in CHAINS.values() for c in chain]
+    assert sorted([*chained, REPRODUCE]) == sorted(SMALL)
+    for chain in CHAINS.values():
+        assert chain == [c for c in SMALL if c in chain]
 
 
 @pytest.fixture(scope="module")
@@ -135,9 +167,13 @@ def run_as_typed(line: str, extra: list[str], cwd: Path):
     return r.returncode, r.stdout + r.stderr
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("line", [c for c in SMALL if c != REPRODUCE], ids=lambda c: c[:60])
-def test_readme_command_runs(line, scratch):
-    code, output = run_as_typed(line, SMALL[line], scratch)
+def check_runs(line: str, cwd: Path):
+    code, output = run_as_typed(line, SMALL[line], cwd)
     assert code == 0, f"`{line}` exited {code}:\n{output[-3000:]}"
     assert "Traceback" not in output
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("line", CHAINS["basics"], ids=lambda c: c[:60])
+def test_readme_command_runs(line, scratch):
+    check_runs(line, scratch)

@@ -10,11 +10,11 @@ from cnmhe.estimation import WeightMap, check_theta, default_theta, weight_sched
 from cnmhe.estimation._mhe_solver import solve_window
 from cnmhe.learning import (
     BlendLoss,
+    ConstantNet,
     ForceLoss,
     LossConfig,
     PaperLoss,
     SupervisedLoss,
-    ConstantNet,
     WeightNet,
     as_weightnet,
     blend_target,
