@@ -64,9 +64,10 @@ class FakeCf:
         self.configs = []
         rec = lambda what: (lambda *a, **k: self.calls.append((clock(), what, a)))
         self.commander = SimpleNamespace(
-            send_full_state_setpoint=rec("full_state"),
+            send_full_state_setpoint=rec("full_state"), send_setpoint=rec("rpyt"),
             send_notify_setpoint_stop=rec("notify_stop"), send_stop_setpoint=rec("stop"))
         self.high_level_commander = SimpleNamespace(takeoff=rec("takeoff"), land=rec("land"))
+        self.extpos = SimpleNamespace(send_extpose=rec("extpose"))
         self.param = SimpleNamespace(set_value=lambda n, v: self.params.__setitem__(n, v),
                                      get_value=lambda n: self.params.get(n, "0"))
 

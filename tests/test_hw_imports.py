@@ -43,6 +43,19 @@ def test_cflib_only_in_the_adapter_and_only_lazily():
         assert not any(n.startswith("cflib") for n in top), top
 
 
+def test_motioncapture_only_in_the_mocap_source_and_only_lazily():
+    users = [path.relative_to(SRC).as_posix() for path in SRC.rglob("*.py")
+             if any(n == "motioncapture" or n.startswith("motioncapture.")
+                    for n in _imports(path))]
+    assert users == ["hardware/_mocap.py"]
+    top = _imports(SRC / "hardware" / "_mocap.py", top_level_only=True)
+    assert not any(n.startswith("motioncapture") for n in top), top
+    # the source is the cflib adapter's alone: the simulated vehicle and the loop do not use it
+    mocap_users = [path.name for path in (SRC / "hardware").glob("*.py")
+                   if "cnmhe.hardware._mocap" in _imports(path)]
+    assert sorted(mocap_users) == ["__init__.py", "_cflib.py"]
+
+
 def test_the_hardware_package_imports_nothing_above_it():
     for path in (SRC / "hardware").glob("*.py"):
         bad = [n for n in _imports(path) if n.startswith("cnmhe.cli")]

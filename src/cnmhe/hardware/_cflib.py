@@ -12,11 +12,19 @@ gyro (as FP16), and the four motor commands with the battery voltage. The motor 
 rotor geometry (the estimator's f and M_b). Link quality is the fraction of the log packets
 expected over the last second that arrived.
 
+Position: the on-board estimator's, from a Flow or Lighthouse deck, or from a motion-capture
+system (`mocap=`, `cnmhe.hardware._mocap`): its body's pose streamed to the estimator with
+`cf.extpos.send_extpose`; while the body is lost the adapter withholds the state packets, so
+the loop treats it as a lost state.
+
 Commands: full-state setpoints at the loop's 50 Hz whose acceleration feed-forward carries the
 disturbance estimate, a = a_ref - F_hat / m (on the "camera" path the uplink already holds
--F_hat / m in its acceleration), so the on-board controller becomes disturbance-aware. The
-high-level commander takes off and lands; a stop setpoint stops the motors. The firmware's own
-setpoint timeout (it levels, then stops the motors when setpoints stop arriving) stays in force.
+-F_hat / m in its acceleration), so the on-board controller becomes disturbance-aware; or, on
+the attitude path, the legacy setpoint `commander.send_setpoint(roll, pitch, yawrate, thrust)`
+of this project's Lee controller (`cnmhe.hardware._attitude`), preceded once by the zero-thrust
+setpoint that unlocks the firmware's thrust. The high-level commander takes off and lands; a
+stop setpoint stops the motors. The firmware's own setpoint timeout (it levels, then stops the
+motors when setpoints stop arriving) stays in force.
 """
 
 from __future__ import annotations
@@ -30,7 +38,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from cnmhe.dynamics import RotorGeometry, VehicleParams, crazyflie21
+from cnmhe.hardware._attitude import AttitudeSetpoint, as_rpyt
 from cnmhe.hardware._link import StatePacket
+from cnmhe.hardware._mocap import MocapSource, MocapSpec
 from cnmhe.io import ThrustMap
 from cnmhe.sim import Uplink
 
@@ -115,12 +125,24 @@ class CflibLink:
         clock, sleep: the wall clock and its sleep (tests pass fakes).
         toc_cache: a folder where cflib keeps the firmware's tables of contents between
             connections (None: read them at every connection, a few seconds).
+        mocap: a motion-capture source of position (None: the decks'); its options
+            `mocap_rate_hz` (most poses sent a second) and `mocap_lost_s` (the body unseen this
+            long counts as lost).
+        motioncapture: the motioncapture package to use (tests pass a fake; default: import).
+        mocap_threaded: stream the poses on a thread (tests step the source themselves).
     """
 
     def __init__(self, uri: str, params: VehicleParams | None = None, *,
                  frame_dt: float = 0.02, thrust_map: ThrustMap | None = None,
                  cflib: Any = None, clock=time.monotonic, sleep=time.sleep,
-                 toc_cache: str | None = None):
+                 toc_cache: str | None = None, mocap: MocapSpec | None = None,
+                 mocap_rate_hz: float = 100.0, mocap_lost_s: float = 0.1,
+                 motioncapture: Any = None, mocap_threaded: bool = True):
+        self._mocap_spec, self._mocap_lib = mocap, motioncapture
+        self._mocap_rate, self._mocap_lost = float(mocap_rate_hz), float(mocap_lost_s)
+        self._mocap_threaded = mocap_threaded
+        self.mocap: MocapSource | None = None
+        self._unlocked = False  # the legacy setpoint's thrust lock
         self._toc_cache = toc_cache
         self.uri, self.frame_dt = uri, float(frame_dt)
         self.params = params or crazyflie21()
@@ -162,8 +184,20 @@ class CflibLink:
             conf.data_received_cb.add_callback(self._on_log)
             conf.start()
             self._configs.append(conf)
+        if self._mocap_spec is not None:
+            self.mocap = MocapSource(self._mocap_spec, cf.extpos.send_extpose,
+                                     max_rate_hz=self._mocap_rate, lost_after_s=self._mocap_lost,
+                                     motioncapture=self._mocap_lib, clock=self._clock)
+            try:
+                self.mocap.open(threaded=self._mocap_threaded)
+            except (ImportError, ConnectionError):
+                self.close()
+                raise
 
     def close(self) -> None:
+        if self.mocap is not None:
+            self.mocap.close()
+            self.mocap = None
         for conf in self._configs:
             conf.stop()
         self._configs = []
@@ -185,8 +219,16 @@ class CflibLink:
         out.append(("log variables", not missing, "all present" if not missing
                     else "missing: " + ", ".join(missing)))
         decks = [d for d in DECKS if str(cf.param.get_value(d)) == "1"]
-        out.append(("positioning deck", bool(decks), ", ".join(decks) if decks else
-                    "none of " + ", ".join(DECKS) + " (or motion capture: docs/hardware.md)"))
+        mc = self.mocap
+        out.append(("positioning deck", bool(decks) or mc is not None, ", ".join(decks) if decks
+                    else "none (motion capture instead)" if mc is not None else
+                    "none of " + ", ".join(DECKS) + " (or motion capture: --mocap)"))
+        if mc is not None:
+            s = mc.spec
+            seen = mc.tracking()
+            out.append(("motion capture", seen, f"{s.system} at {s.host}: body {s.body!r} "
+                        + ("tracked" if seen else "not seen (" + (mc.error or "bodies seen: "
+                           + (", ".join(mc.bodies_seen) or "none")) + ")")))
         est = str(cf.param.get_value("stabilizer.estimator"))
         out.append(("estimator", est == "2", f"stabilizer.estimator = {est} (2: Kalman)"))
         vbat = self.battery_v()
@@ -210,6 +252,8 @@ class CflibLink:
             self._taken_ts = ts
             att = self._latest[LOG_BLOCKS[1].name][1]
             mot = self._latest[LOG_BLOCKS[2].name][1]
+        if self.mocap is not None and not self.mocap.tracking():
+            return None  # the estimator dead-reckons without its position: a lost state
         pwm = np.array([mot[n] for n in MOTORS], float)
         wrench = self._alloc @ self._map(pwm)  # [f, Mx, My, Mz]
         q = np.array([att[n] for n in QUAT], float)
@@ -240,17 +284,27 @@ class CflibLink:
             np.asarray(sp.p, float).tolist(), np.asarray(sp.v, float).tolist(), acc.tolist(),
             yaw_quaternion_xyzw(float(sp.yaw)), 0.0, 0.0, float(np.degrees(sp.yaw_rate)))
 
+    def send_attitude(self, att: AttitudeSetpoint) -> None:
+        commander = self._cf().commander
+        if not self._unlocked:  # the firmware ignores thrust until one zero-thrust setpoint
+            commander.send_setpoint(0.0, 0.0, 0.0, 0)
+            self._unlocked = True
+        commander.send_setpoint(*as_rpyt(att, self._map))
+
     def take_off(self, height_m: float, duration_s: float) -> None:
         cf = self._cf()
         cf.commander.send_notify_setpoint_stop()  # hand over to the high-level commander
+        self._unlocked = False  # the hand-over locks the legacy setpoint's thrust again
         cf.high_level_commander.takeoff(float(height_m), float(duration_s))
 
     def land(self, floor_z: float, duration_s: float) -> None:
         cf = self._cf()
         cf.commander.send_notify_setpoint_stop()
+        self._unlocked = False
         cf.high_level_commander.land(float(floor_z), float(duration_s))
 
     def stop(self) -> None:
+        self._unlocked = False
         self._cf().commander.send_stop_setpoint()
 
     def wait_frame(self) -> None:

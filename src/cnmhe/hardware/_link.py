@@ -9,11 +9,12 @@ The off-board loop (`fly_over_link`) only ever talks to this protocol.
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Literal, NamedTuple, Protocol, runtime_checkable
 
 import jax
 import numpy as np
 
+from cnmhe.hardware._attitude import AttitudeSetpoint
 from cnmhe.sim import Uplink
 
 # A field of a packet: NumPy on the host, or a JAX array as a simulated link hands it over.
@@ -21,6 +22,12 @@ Arr = np.ndarray | jax.Array
 
 SIM_SCHEME = "sim"
 CFLIB_SCHEMES = ("radio", "usb", "udp", "debug")
+
+# What the off-board loop sends each frame: "full_state" (position, velocity, acceleration
+# feed-forward a_ref - F_hat / m, yaw; the on-board controller closes the loops) or "attitude"
+# (roll, pitch, yaw rate and thrust of this project's Lee controller, run off board).
+SetpointKind = Literal["full_state", "attitude"]
+SETPOINT_KINDS: tuple[str, ...] = ("full_state", "attitude")
 
 
 class StatePacket(NamedTuple):
@@ -49,9 +56,10 @@ class VehicleLink(Protocol):
     """A vehicle behind a radio, as the off-board loop sees it.
 
     The loop calls, once per 50 Hz frame: `latest_state()` (the newest packet that arrived since
-    the last call, None when none did), then `send_setpoint(up)` (or nothing while the vehicle
-    flies a manoeuvre of its own), then `wait_frame()`, which returns at the next frame (a real
-    link sleeps until the frame's deadline; the simulated one advances its world one frame).
+    the last call, None when none did), then `send_setpoint(up)` or, on the attitude path,
+    `send_attitude(att)` (or nothing while the vehicle flies a manoeuvre of its own), then
+    `wait_frame()`, which returns at the next frame (a real link sleeps until the frame's
+    deadline; the simulated one advances its world one frame).
     """
 
     uri: str
@@ -79,6 +87,10 @@ class VehicleLink(Protocol):
 
     def send_setpoint(self, up: Uplink) -> None:
         """Send one full-state setpoint (the closed loop's uplink packet, see `sim.command`)."""
+        ...
+
+    def send_attitude(self, att: AttitudeSetpoint) -> None:
+        """Send one attitude-and-thrust setpoint (the legacy roll, pitch, yaw rate, thrust)."""
         ...
 
     def take_off(self, height_m: float, duration_s: float) -> None:

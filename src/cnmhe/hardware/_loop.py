@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.control import Setpoint
-from cnmhe.hardware._link import StatePacket, VehicleLink, tilt_deg
+from cnmhe.hardware._link import SetpointKind, StatePacket, VehicleLink, tilt_deg
 from cnmhe.hardware._offboard import OffboardStep, as_meas, frame_info
 from cnmhe.hardware._safety import FlightRefused, Safety
 from cnmhe.sim import LoopConfig, Scenario, command
@@ -133,7 +133,8 @@ def wait_first_state(link: VehicleLink, timeout_s: float = 2.0) -> StatePacket:
 
 def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *,
                   safety: Safety | None = None, n_frames: int | None = None,
-                  progress: Callable[[FrameStatus], None] | None = None) -> LinkFlight:
+                  progress: Callable[[FrameStatus], None] | None = None,
+                  setpoint: SetpointKind = "full_state") -> LinkFlight:
     """Fly the scenario's reference over a connected link with `estimator`, then land.
 
     Args:
@@ -145,6 +146,10 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
         n_frames: frames of the reference to fly (default all its rows); a flight cut short
             in the air lands before its motors stop.
         progress: called every frame with a FrameStatus (it may raise KeyboardInterrupt).
+        setpoint: "full_state" (the on-board controller flies the reference, its acceleration
+            carrying the estimate) or "attitude" (this project's Lee controller runs here and
+            sends roll, pitch, yaw rate and thrust). The hold after a state loss is a
+            full-state setpoint either way: without state, only the vehicle can hold itself.
     Returns:
         LinkFlight. Raises FlightRefused (nothing flown) on a low battery or no state.
     """
@@ -156,7 +161,7 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
     floor_z = float(lo[2])
     safety.check_battery(link.battery_v())
     last: StatePacket = wait_first_state(link)
-    step = OffboardStep(cfg, estimator)
+    step = OffboardStep(cfg, estimator, setpoint)
     est = step.init(last)
     sp0 = reference_setpoint(ref, 0)
     step.compile(est, as_meas(last, False), frame_info(0.0, last, sp0), sp0)
@@ -248,12 +253,15 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
                 break
             sp = reference_setpoint(ref, k)
             t0 = time.perf_counter()
-            est, up, F_j, tau_j, tag_j = step(est, as_meas(last, valid),
-                                              frame_info(k * dt, last, sp), sp)
-            up = jax.tree.map(np.asarray, up)  # waits for the result: what the radio sends
+            est, out, F_j, tau_j, tag_j = step(est, as_meas(last, valid),
+                                               frame_info(k * dt, last, sp), sp)
+            out = jax.tree.map(np.asarray, out)  # waits for the result: what the radio sends
             compute.append(1e3 * (time.perf_counter() - t0))
             F, tau, tag = np.asarray(F_j), np.asarray(tau_j), int(tag_j)
-            link.send_setpoint(up)
+            if setpoint == "attitude":
+                link.send_attitude(out)
+            else:
+                link.send_setpoint(out)
             p_cmd, yaw_cmd = np.asarray(sp.p), float(sp.yaw)
             record(k, valid, sp.p, F, tau, tag, True, "fly")
             link.wait_frame()

@@ -1,5 +1,6 @@
 """The off-board side of one 50 Hz frame, compiled once: the disturbance estimator's update
-(MHE, recogniser and network of a method) and the setpoint packet it makes.
+(MHE, recogniser and network of a method) and the setpoint it makes: the full-state packet of
+`sim.command`, or (the attitude path) this project's Lee controller's attitude and thrust.
 
 It is the closed loop's own off-board code (`estimator.update`, `sim.command`), not a copy:
 `fly_over_link` feeds it the packets a link delivers instead of the simulated radio's.
@@ -14,14 +15,21 @@ import numpy as np
 
 from cnmhe.control import Setpoint
 from cnmhe.estimation import DownlinkMeas, FrameInfo
-from cnmhe.hardware._link import StatePacket
+from cnmhe.hardware._attitude import attitude_command
+from cnmhe.hardware._link import SETPOINT_KINDS, SetpointKind, StatePacket
 from cnmhe.sim import LoopConfig, command
 
 
-def _step(cfg: LoopConfig, estimator, est, meas: DownlinkMeas, info: FrameInfo, sp: Setpoint):
+def _step(cfg: LoopConfig, estimator, setpoint: SetpointKind, est, meas: DownlinkMeas,
+          info: FrameInfo, sp: Setpoint):
     est, F, tau = estimator.update(est, meas, info)
     tag = estimator.tag(est) if hasattr(estimator, "tag") else jnp.asarray(-1)
-    return est, command(cfg, sp, F, tau), F, tau, jnp.asarray(tag, jnp.int32)
+    if setpoint == "attitude":
+        F_ff = F if cfg.disturbance_aware else jnp.zeros_like(F)
+        out = attitude_command(cfg, info.p_meas, meas.v_w, meas.q_wb, sp, F_ff)
+    else:
+        out = command(cfg, sp, F, tau)
+    return est, out, F, tau, jnp.asarray(tag, jnp.int32)
 
 
 def as_meas(pkt: StatePacket, valid: bool) -> DownlinkMeas:
@@ -40,18 +48,23 @@ def frame_info(t: float, pkt: StatePacket, sp: Setpoint) -> FrameInfo:
 
 
 class OffboardStep:
-    """`step(est, meas, info, sp) -> (est, uplink, F_w, tau_b, tag)`, one compiled program.
+    """`step(est, meas, info, sp) -> (est, setpoint, F_w, tau_b, tag)`, one compiled program.
 
     Args:
         cfg: the loop configuration (its path decides what the uplink carries).
         estimator: the method's disturbance estimator (`cnmhe.estimation` protocol).
+        setpoint: "full_state" (the setpoint is `sim.command`'s Uplink) or "attitude" (an
+            `AttitudeSetpoint` of the Lee controller run here).
     """
 
-    def __init__(self, cfg: LoopConfig, estimator):
-        self.cfg, self.estimator = cfg, estimator
+    def __init__(self, cfg: LoopConfig, estimator, setpoint: SetpointKind = "full_state"):
+        if setpoint not in SETPOINT_KINDS:
+            raise ValueError(f"OffboardStep: setpoint = {setpoint!r}; use one of "
+                             f"{list(SETPOINT_KINDS)}")
+        self.cfg, self.estimator, self.setpoint = cfg, estimator, setpoint
 
         def step(est, meas, info, sp):
-            return _step(cfg, estimator, est, meas, info, sp)
+            return _step(cfg, estimator, setpoint, est, meas, info, sp)
 
         # The configuration and the estimator (its networks, its bank) are the same for the
         # whole flight: closed over, they are constants of the one program, and a call flattens

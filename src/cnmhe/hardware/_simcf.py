@@ -10,6 +10,13 @@ as the machine allows, not at the wall clock.
 What a real Crazyflie does on its own is emulated here: its high-level commander's take-off and
 landing (a setpoint ramp generated on board, ignoring the radio), a motor stop, a battery that
 drains, and faults for tests (a state outage, a knock that spins the body).
+
+It accepts the attitude path's legacy setpoint too (`send_attitude`): the packet travels in the
+firmware's units (degrees, a 16-bit thrust through the thrust map) and is decoded on board as
+the firmware does; the vehicle integrates its yaw setpoint from the rate and flies the attitude
+with the on-board Lee controller's attitude loop (its position gains set to zero, the commanded
+force as its acceleration). Every packet carries the time it was sent, so the age of what each
+side holds is measured through the radio (`StatePacket.t`, `SimTruth.uplink_age_s`).
 """
 
 from __future__ import annotations
@@ -23,7 +30,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.control import Setpoint
+from cnmhe.dynamics import GRAVITY
 from cnmhe.estimation import ZeroEstimator
+from cnmhe.hardware._attitude import (
+    AttitudeSetpoint,
+    as_rpyt,
+    from_rpyt,
+    thrust_axis_w,
+    thrust_map_for,
+)
 from cnmhe.hardware._link import Arr, StatePacket
 from cnmhe.sim import (
     Downlink,
@@ -35,6 +50,7 @@ from cnmhe.sim import (
     frame_context,
     frame_keys,
     init_carry,
+    link_init,
     link_step,
     onboard_frame,
     sim_key,
@@ -60,13 +76,25 @@ class SimFaults:
     knock_rate_b: tuple[float, float, float] = (60.0, 0.0, 0.0)
 
 
+class _UpPacket(NamedTuple):
+    up: Uplink  # a full-state setpoint, or the decoded legacy one packed (see `_flown`)
+    attitude: jax.Array  # bool: `up` packs an attitude-and-thrust setpoint
+    t_sent: jax.Array  # s, the vehicle clock when it was sent
+
+
+class _DownPacket(NamedTuple):
+    down: Downlink
+    t_sent: jax.Array
+
+
 class _World(NamedTuple):
     on: OnboardState
-    uplink: LinkQueue
-    downlink: LinkQueue
-    down_in: Downlink  # the packet the off-board side holds now
+    uplink: LinkQueue  # of _UpPacket
+    downlink: LinkQueue  # of _DownPacket
+    down_in: _DownPacket  # the packet the off-board side holds now
     down_ok: jax.Array  # it arrived this frame
     key: jax.Array
+    yaw_sp: jax.Array  # the vehicle's yaw setpoint, rad (integrated from a legacy yaw rate)
 
 
 class SimTruth(NamedTuple):
@@ -89,27 +117,56 @@ class SimTruth(NamedTuple):
     context: Arr
     crashed: Arr
     uplink_ok: Arr
+    uplink_age_s: Arr
 
 
-def _frame(cfg: LoopConfig, sc: Scenario, w: _World, up: Uplink, sent, k, motors_on,
+def _where(c, a, b):
+    return jax.tree.map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+def _flown(cfg: LoopConfig, pkt: _UpPacket, yaw_sp, onboard_up: Uplink, use_onboard):
+    """What the vehicle flies this frame: (setpoint, configuration, next yaw setpoint).
+
+    The on-board manoeuvre's setpoint, or the radio's packet. A legacy (attitude) packet holds
+    roll, pitch and thrust in sp.a and the yaw rate in sp.yaw_rate: its force f R(roll, pitch,
+    yaw_sp) e3 becomes the acceleration of a setpoint that the on-board Lee controller, its
+    position gains zeroed, flies as an attitude controller (F_des = that force exactly)."""
+    up, zero3 = pkt.up, jnp.zeros(3)
+    roll, pitch, f = up.sp.a[0], up.sp.a[1], up.sp.a[2]
+    F_cmd = f * thrust_axis_w(roll, pitch, yaw_sp)
+    a = F_cmd / cfg.params.mass - jnp.array([0.0, 0.0, GRAVITY])
+    att_up = Uplink(Setpoint(zero3, zero3, a, zero3, yaw_sp, up.sp.yaw_rate), zero3, zero3)
+    att = pkt.attitude & ~use_onboard
+    flown = _where(use_onboard, onboard_up, _where(att, att_up, up))
+    g = cfg.gains
+    gains = eqx.tree_at(lambda g: (g.k_x, g.k_v), g, (jnp.where(att, 0.0, g.k_x),
+                                                      jnp.where(att, 0.0, g.k_v)))
+    yaw_next = jnp.where(att, yaw_sp + up.sp.yaw_rate * cfg.frame_dt, flown.sp.yaw)
+    return flown, eqx.tree_at(lambda c: c.gains, cfg, gains), yaw_next
+
+
+def _frame(cfg: LoopConfig, sc: Scenario, w: _World, up: _UpPacket, sent, k, motors_on,
            onboard_up: Uplink, use_onboard, down_blocked):
     """One frame of the vehicle's world: uplink, on-board ticks, then the downlink of frame
     k + 1 (the closed loop's `_frame` with the off-board side cut out)."""
     k_s, k_g, _, k_u = frame_keys(w.key, k)
     u_up = jnp.where(sent, jax.random.uniform(k_u), -1.0)  # nothing sent: nothing arrives
-    qu, up_in, ok_up = link_step(cfg.uplink, w.uplink, up, u_up)
-    up_in = jax.tree.map(lambda a, b: jnp.where(use_onboard, a, b), onboard_up, up_in)
+    qu, pkt, ok_up = link_step(cfg.uplink, w.uplink, up, u_up)
+    up_in, cfg_on, yaw_next = _flown(cfg, pkt, w.yaw_sp, onboard_up, use_onboard)
     s, ekf = w.on.plant, w.on.ekf
     context = frame_context(sc, s.p_w)
     wind = wind_at(sc.field, w.on.gust, s.p_w[None])[0]
-    on_new, fo = onboard_frame(cfg, sc, w.on, up_in, k, k_s, k_g, motors_on)
+    on_new, fo = onboard_frame(cfg_on, sc, w.on, up_in, k, k_s, k_g, motors_on)
     _, _, k_l, _ = frame_keys(w.key, k + 1)
     u_down = jnp.where(down_blocked, -1.0, jax.random.uniform(k_l))
-    qd, down_in, ok_down = link_step(cfg.downlink, w.downlink, fo.down, u_down)
+    t_end = jnp.asarray((k + 1) * cfg.frame_dt, dtype=float)
+    qd, down_in, ok_down = link_step(cfg.downlink, w.downlink, _DownPacket(fo.down, t_end),
+                                     u_down)
+    age = jnp.asarray(k * cfg.frame_dt, dtype=float) - pkt.t_sent
     truth = SimTruth(s.p_w, s.v_w, s.q_wb, s.omega_b, ekf.p_w, ekf.v_w, fo.F_true_w,
                      fo.tau_true_b, fo.F_res_w, fo.tau_res_b, wind, context, w.on.crashed,
-                     ok_up)
-    return _World(on_new, qu, qd, down_in, ok_down, w.key), truth
+                     ok_up, age)
+    return _World(on_new, qu, qd, down_in, ok_down, w.key, yaw_next), truth
 
 
 _frame_jit = eqx.filter_jit(_frame)
@@ -120,10 +177,12 @@ def _f(x) -> jax.Array:
     return jnp.asarray(x, dtype=float)
 
 
-def _packet(d: Downlink, t: float) -> StatePacket:
-    nav = d.nav
-    return StatePacket(t, np.asarray(nav.p_w), np.asarray(nav.v_w), np.asarray(nav.q_wb),
-                       np.asarray(nav.omega_b), float(d.f), np.asarray(d.M_b))
+def _packet(d: _DownPacket) -> StatePacket:
+    """The state packet, stamped with the vehicle clock when it was sent (as a log block)."""
+    nav = d.down.nav
+    return StatePacket(float(d.t_sent), np.asarray(nav.p_w), np.asarray(nav.v_w),
+                       np.asarray(nav.q_wb), np.asarray(nav.omega_b), float(d.down.f),
+                       np.asarray(d.down.M_b))
 
 
 class SimCrazyflie:
@@ -137,6 +196,9 @@ class SimCrazyflie:
         seed: the flight's seed (`cnmhe.sim.sim_key`): the same seed as `cnmhe fly`.
         vbat0: battery voltage at connection, V. drain_v_per_s: its fall while flying, V/s.
         faults: faults to inject (tests of the safety checks).
+        uri: the URI it answers to.
+
+    The radio's latency and loss are the configuration's (`cfg.uplink`, `cfg.downlink`).
     """
 
     frame_dt: float
@@ -146,36 +208,42 @@ class SimCrazyflie:
                  uri: str = "sim://"):
         self.uri = uri
         self.cfg, self.sc = cfg, sc
+        self._map = thrust_map_for(cfg.params)
         self.frame_dt = float(cfg.frame_dt)
         self.seed = int(seed)
         self.vbat0, self.drain = float(vbat0), float(drain_v_per_s)
         self.faults = faults or SimFaults()
         self.connected = False
         self.calls: list[tuple[str, float]] = []  # (what, vehicle time) of every manoeuvre
+        self.sent = {"full_state": 0, "attitude": 0}  # setpoints sent over the radio
 
     # -- the protocol ----------------------------------------------------------------------
     def connect(self) -> None:
         carry = init_carry(self.cfg, ZeroEstimator(), self.sc, sim_key(self.seed))
+        # The radio's queues as the closed loop's (init_carry), each packet with its send time
+        up0 = carry.uplink.last
+        qu = link_init(self.cfg.uplink, _UpPacket(up0, jnp.asarray(False), _f(0.0)))
+        d0 = _DownPacket(carry.down_out, _f(0.0))
         # The downlink of frame 0 (the closed loop's first act): the vehicle's initial packet
         # enters the radio; with a latency of one frame or more nothing arrives yet.
         _, _, k_l, _ = frame_keys(carry.key, 0)
         blocked = self._outage(0.0)
         u = jnp.asarray(-1.0) if blocked else jax.random.uniform(k_l)
-        qd, down_in, ok = link_step(self.cfg.downlink, carry.downlink, carry.down_out, u)
-        self._w = _World(carry.onboard, carry.uplink, qd, down_in, ok, carry.key)
+        qd, down_in, ok = link_step(self.cfg.downlink, link_init(self.cfg.downlink, d0), d0, u)
+        self._w = _World(carry.onboard, qu, qd, down_in, ok, carry.key, _f(up0.sp.yaw))
         self._k = 0
-        self._pending: Uplink | None = None
+        self._pending: _UpPacket | None = None
         self._motors_on = True
         self._manoeuvre: tuple[str, float, np.ndarray, float, float] | None = None
         # A vehicle on the floor streams its state before anything flies: the first call of
         # latest_state() gets that packet (what the off-board side holds at frame 0), the
         # next one frame 0's packet if it arrived.
-        self._inbox = [_packet(carry.down_out, 0.0)] + ([_packet(down_in, 0.0)] if ok else [])
+        self._inbox = [_packet(d0)] + ([_packet(down_in)] if ok else [])
         self._arrived: list[bool] = []
         self._truth: list[SimTruth] = []
         zero3 = jnp.zeros(3)
-        self._hold: Uplink = Uplink(Setpoint(zero3, zero3, zero3, zero3, _f(0.0), _f(0.0)), zero3,
-                            zero3)
+        self._hold = _UpPacket(Uplink(Setpoint(zero3, zero3, zero3, zero3, _f(0.0), _f(0.0)),
+                                      zero3, zero3), jnp.asarray(False), _f(0.0))
         self.connected = True
 
     def close(self) -> None:
@@ -194,7 +262,18 @@ class SimCrazyflie:
     def send_setpoint(self, up: Uplink) -> None:
         # as typed JAX arrays: a NumPy leaf in one frame and a JAX one in the next would
         # compile the frame twice
-        self._pending = jax.tree.map(_f, up)
+        self._send(jax.tree.map(_f, up), False)
+
+    def send_attitude(self, att: AttitudeSetpoint) -> None:
+        # the radio carries the firmware's units; the vehicle decodes them as the firmware does
+        d = from_rpyt(*as_rpyt(att, self._map), self._map)
+        z3 = jnp.zeros(3)
+        sp = Setpoint(z3, z3, _f([d.roll, d.pitch, d.thrust]), z3, _f(0.0), _f(d.yaw_rate))
+        self._send(Uplink(sp, z3, z3), True)
+
+    def _send(self, up: Uplink, attitude: bool) -> None:
+        self.sent["attitude" if attitude else "full_state"] += 1
+        self._pending = _UpPacket(up, jnp.asarray(attitude), _f(self.time_s))
 
     def take_off(self, height_m: float, duration_s: float) -> None:
         self._start_manoeuvre("take_off", float(height_m), float(duration_s))
@@ -230,7 +309,7 @@ class SimCrazyflie:
         self._k += 1
         arrived = bool(self._w.down_ok)
         self._arrived.append(arrived)
-        self._inbox = [_packet(self._w.down_in, self.time_s)] if arrived else []
+        self._inbox = [_packet(self._w.down_in)] if arrived else []
 
     def check(self) -> list[tuple[str, bool, str]]:
         """(item, ok, detail) for `cnmhe hw check`, as a real Crazyflie answers it."""
@@ -272,7 +351,8 @@ class SimCrazyflie:
             raise ValueError(f"{what}: duration_s must be > 0 s, got {duration_s}")
         self.calls.append((what, self.time_s))
         p = np.asarray(self._w.on.ekf.p_w, float)  # from where the vehicle thinks it is
-        yaw = float(self._hold.sp.yaw)
+        # the heading it holds: the legacy setpoint's integrated yaw, or the last setpoint's
+        yaw = float(self._w.yaw_sp if bool(self._hold.attitude) else self._hold.up.sp.yaw)
         self._manoeuvre = (what, self.time_s, p, z_goal, duration_s)
         self._yaw = yaw
 
@@ -282,7 +362,7 @@ class SimCrazyflie:
         polynomial; a ramp is enough for the safety tests)."""
         zero3 = jnp.zeros(3)
         if self._manoeuvre is None:
-            return self._hold, False
+            return self._hold.up, False
         _, t0, p0, z_goal, T = self._manoeuvre
         s = min(max((t - t0) / T, 0.0), 1.0)
         p = p0.copy()
