@@ -1,8 +1,10 @@
 """The off-board loop over the simulated Crazyflie: the off-board step's time per 50 Hz frame
-(p50, p99, max) and the flight's RMSE APE beside `cnmhe fly`'s with the same seed.
+(p50, p99, max), the flight's RMSE APE beside `cnmhe fly`'s with the same seed, and the radio's
+measured delays, for each setpoint path (full-state, attitude).
 
     python benchmarks/bench_hw_loop.py [--methods base,mhe] [--env 3] [--trajectory figure8]
-                                       [--seeds 0] [--json PATH]
+                                       [--seeds 0] [--setpoints full_state,attitude]
+                                       [--latency 0.02] [--json PATH]
 
 The step's time is the whole off-board side of a frame: the packet as the estimator's input,
 the estimator's update (MHE, network, recogniser), the setpoint, and the wait for its result.
@@ -21,6 +23,7 @@ import cnmhe
 from cnmhe.experiments import flight_metrics, fly_one, loop_config, resolve_method
 from cnmhe.hardware import SimCrazyflie, fly_over_link
 from cnmhe.hardware._records import link_record
+from cnmhe.hardware._write import radio_figures
 from cnmhe.sim import environment_scenario
 from cnmhe.world import default_lab
 
@@ -33,6 +36,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--env", type=int, default=3)
     ap.add_argument("--trajectory", default="figure8")
     ap.add_argument("--seeds", default="0", help="comma-separated seeds")
+    ap.add_argument("--setpoints", default="full_state,attitude",
+                    help="comma-separated setpoint paths")
+    ap.add_argument("--latency", type=float, default=0.02, help="radio latency each way, s")
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args(argv)
     lab = default_lab()
@@ -40,24 +46,34 @@ def main(argv=None) -> dict:
     rows = []
     for name in args.methods.split(","):
         m = resolve_method(name.strip(), lab=lab)
-        cfg = loop_config(m, lab)
+        cfg = loop_config(m, lab, uplink_latency_s=args.latency,
+                          downlink_latency_s=args.latency)
         for seed in (int(s) for s in args.seeds.split(",")):
             ref = fly_one(m, sc, seed, cfg=cfg)
-            link = SimCrazyflie(cfg, sc, seed=seed)
-            link.connect()
-            flight = fly_over_link(link, cfg, m.estimator, sc)
-            rec = link_record(flight, link.truth())
-            hw = flight_metrics(rec, has_estimate=m.has_estimate)
-            rows.append({"method": m.name, "seed": seed, "frames": len(flight.t),
-                         "rmse_ape_fly": ref.metrics["rmse_ape"], "rmse_ape_hw": hw["rmse_ape"],
-                         **flight.timing(), "programs": flight.programs})
-    print(f"env {args.env}, {args.trajectory}; machine: {platform.processor() or 'cpu'}")
-    print(f"{'method':8s} {'seed':>4s} {'RMSE fly [m]':>13s} {'RMSE sim:// [m]':>16s} "
-          f"{'p50 [ms]':>9s} {'p99 [ms]':>9s} {'max [ms]':>9s}")
+            for setpoint in args.setpoints.split(","):
+                link = SimCrazyflie(cfg, sc, seed=seed)
+                link.connect()
+                flight = fly_over_link(link, cfg, m.estimator, sc, setpoint=setpoint)
+                truth = link.truth()
+                hw = flight_metrics(link_record(flight, truth), has_estimate=m.has_estimate)
+                radio = radio_figures(flight, truth)
+                rows.append({"method": m.name, "seed": seed, "setpoint": setpoint,
+                             "frames": len(flight.t), "outcome": flight.outcome,
+                             "rmse_ape_fly": ref.metrics["rmse_ape"],
+                             "rmse_ape_hw": hw["rmse_ape"], **flight.timing(),
+                             "programs": flight.programs,
+                             "state_age_ms": radio["state_age_ms"]["p50"],
+                             "setpoint_age_ms": radio["setpoint_age_ms"]["p50"],
+                             "link_quality": radio["link_quality"]})
+    print(f"env {args.env}, {args.trajectory}, latency {args.latency} s each way; machine: "
+          f"{platform.processor() or 'cpu'}")
+    print(f"{'method':8s} {'seed':>4s} {'setpoint':10s} {'RMSE fly [m]':>13s} "
+          f"{'RMSE sim:// [m]':>16s} {'p50 [ms]':>9s} {'p99 [ms]':>9s} {'max [ms]':>9s} "
+          f"{'state age':>10s} {'sp age':>7s}")
     for r in rows:
-        print(f"{r['method']:8s} {r['seed']:4d} {r['rmse_ape_fly']:13.6f} "
+        print(f"{r['method']:8s} {r['seed']:4d} {r['setpoint']:10s} {r['rmse_ape_fly']:13.6f} "
               f"{r['rmse_ape_hw']:16.6f} {r['p50_ms']:9.2f} {r['p99_ms']:9.2f} "
-              f"{r['max_ms']:9.2f}")
+              f"{r['max_ms']:9.2f} {r['state_age_ms']:10.1f} {r['setpoint_age_ms']:7.1f}")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -183,3 +183,22 @@ def test_a_state_loss_on_the_attitude_path_holds_on_board_then_lands(world):
     k0, k1 = np.flatnonzero(hold)[[0, -1]]
     assert np.ptp(truth.p_w[k0:k1 + 1, 2]) < 0.03  # the vehicle held its height by itself
     assert truth.p_w[-1, 2] < 0.02 and not truth.crashed.any()
+
+
+@pytest.mark.slow
+def test_hw_fly_attitude_over_a_lossy_slow_sim_radio_writes_the_run(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cnmhe.cli import app
+    res = CliRunner().invoke(app, ["hw", "fly", "--uri", "sim://", "--trajectory", "hover",
+                                   "--setpoint", "attitude", "--latency", "0.04",
+                                   "--packet-loss", "0.2", "--out", str(tmp_path / "run")])
+    assert res.exit_code == 0, res.output
+    assert "completed: RMSE APE" in res.output and "radio: " in res.output
+    m = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert m["setpoint"] == "attitude" and m["outcome"] == "completed" and not m["crashed"]
+    assert m["radio"]["state_age_ms"]["p50"] == pytest.approx(40.0)
+    assert m["radio"]["link_quality"] == pytest.approx(0.8, abs=0.08)
+    assert 0 < m["rmse_ape"] < 0.5

@@ -3,6 +3,7 @@ simulated one (--uri sim://). docs/hardware.md is the guide."""
 
 from __future__ import annotations
 
+import math
 import time
 from enum import StrEnum
 from pathlib import Path
@@ -21,6 +22,7 @@ from cnmhe.hardware import (
     CflibLink,
     FlightRefused,
     FrameStatus,
+    MocapSpec,
     Safety,
     SimCrazyflie,
     fly_over_link,
@@ -28,7 +30,7 @@ from cnmhe.hardware import (
     wait_first_state,
 )
 from cnmhe.hardware._write import write_link_flight
-from cnmhe.sim import environment_scenario, training_scenario
+from cnmhe.sim import MAX_LATENCY_FRAMES, environment_scenario, training_scenario
 
 hw_app = typer.Typer(no_args_is_help=True, help="Fly a Crazyflie over its radio (cflib), or "
                                                 "the simulated one (--uri sim://).")
@@ -37,6 +39,16 @@ app.add_typer(hw_app, name="hw")
 URI = typer.Option(..., "--uri", help="sim:// (the simulated Crazyflie) or a cflib URI, e.g. "
                                       "radio://0/80/2M/E7E7E7E7E7")
 LAB = lab_option()
+MOCAP = typer.Option(None, "--mocap", help="position from a motion-capture system, "
+                                           "TYPE:HOST[:BODY] (e.g. vicon:192.168.1.10:cf1; "
+                                           "BODY default cf), sent to the Crazyflie's "
+                                           "estimator; a real Crazyflie only")
+LATENCY = typer.Option(None, "--latency", help="sim:// only: the simulated radio's latency "
+                                               "each way, s (whole 20 ms frames; default "
+                                               "0.02)")
+PACKET_LOSS = typer.Option(None, "--packet-loss", help="sim:// only: the simulated radio's "
+                                                       "packet-loss probability (default: "
+                                                       "the lab's)")
 
 
 class LinkMethod(StrEnum):
@@ -49,23 +61,58 @@ class LinkMethod(StrEnum):
     k = "k"
 
 
-def _open(uri: str, cfg, sc, seed: int, params):
+class SetpointChoice(StrEnum):
+    """What the loop sends: full-state setpoints (the on-board controller flies) or the
+    attitude and thrust of this project's Lee controller run off board."""
+
+    full_state = "full-state"
+    attitude = "attitude"
+
+
+def _radio(uri: str, latency: float | None, packet_loss: float | None, mocap: str | None
+           ) -> tuple[dict, MocapSpec | None]:
+    """The loop_config arguments of the simulated radio and the motion-capture source, checked
+    (ValueError naming the option)."""
+    sim = uri_scheme(uri) == SIM_SCHEME
+    if not sim and (latency is not None or packet_loss is not None):
+        raise ValueError(f"--latency and --packet-loss set the simulated Crazyflie's radio "
+                         f"(--uri sim://); {uri} flies over its own radio")
+    spec = MocapSpec.parse(mocap) if mocap is not None else None
+    if sim and spec is not None:
+        raise ValueError("--mocap feeds a real Crazyflie's estimator; the simulated one "
+                         "(sim://) senses as the lab says")
+    kw: dict = {}
+    if latency is not None:
+        cap = MAX_LATENCY_FRAMES * 0.02
+        if not (math.isfinite(latency) and 0.0 <= latency <= cap):
+            raise ValueError(f"--latency {latency}: give a latency in [0, {cap:.2f}] s each way")
+        kw.update(uplink_latency_s=latency, downlink_latency_s=latency)
+    if packet_loss is not None:
+        if not (math.isfinite(packet_loss) and 0.0 <= packet_loss < 1.0):
+            raise ValueError(f"--packet-loss {packet_loss}: a probability lies in [0, 1)")
+        kw["loss_prob"] = packet_loss
+    return kw, spec
+
+
+def _open(uri: str, cfg, sc, seed: int, params, mocap: MocapSpec | None = None):
     if uri_scheme(uri) == SIM_SCHEME:
         return SimCrazyflie(cfg, sc, seed=seed, uri=uri)
-    return CflibLink(uri, params, frame_dt=float(cfg.frame_dt))
+    return CflibLink(uri, params, frame_dt=float(cfg.frame_dt), mocap=mocap)
 
 
 @hw_app.command("check")
-def check_command(uri: str = URI, lab: Path = LAB):
-    """Connect, read the log table of contents, the decks, the estimator and the battery, and
-    say what is missing for a flight (exit code 1 when something is)."""
+def check_command(uri: str = URI, lab: Path = LAB, mocap: str = MOCAP,
+                  latency: float = LATENCY, packet_loss: float = PACKET_LOSS):
+    """Connect, read the log table of contents, the decks (or the motion-capture body), the
+    estimator and the battery, and say what is missing for a flight (exit code 1 when
+    something is)."""
     try:
-        uri_scheme(uri)
+        radio, spec = _radio(uri, latency, packet_loss, mocap)
         lab_ = read_lab(lab)
         m = resolve_method("base", lab=lab_)
-        cfg = loop_config(m, lab_)
+        cfg = loop_config(m, lab_, **radio)
         sc = environment_scenario(3, "hover", lab=lab_)
-        link = _open(uri, cfg, sc, 0, get_vehicle("crazyflie21"))
+        link = _open(uri, cfg, sc, 0, get_vehicle("crazyflie21"), spec)
         link.connect()
     except (ValueError, ImportError, ConnectionError) as exc:
         _fail(str(exc))
@@ -114,6 +161,15 @@ def fly_command(
                                                                    "space plus this, m"),
     max_tilt: float = typer.Option(60.0, "--max-tilt", help="stop the motors beyond this "
                                                             "tilt, degrees"),
+    setpoint: SetpointChoice = typer.Option(SetpointChoice.full_state, "--setpoint",
+                                            help="full-state (the on-board controller flies "
+                                                 "the reference, the estimate in its "
+                                                 "feed-forward) or attitude (this project's "
+                                                 "Lee controller off board: roll, pitch, yaw "
+                                                 "rate, thrust)"),
+    mocap: str = MOCAP,
+    latency: float = LATENCY,
+    packet_loss: float = PACKET_LOSS,
     out: Path = typer.Option(None, help="output folder (default runs/hw-...)"),
     lab: Path = LAB,
     force: bool = typer.Option(False, "--force", help="replace OUT if it already holds a "
@@ -139,17 +195,20 @@ def fly_command(
                 raise ValueError(f"{flag} {value}: give a value in [{lo}, {hi}]")
         safety = Safety(min_battery_v=min_battery, fence_margin_m=fence_margin,
                         max_tilt_deg=max_tilt)
-        out = out or Path("runs") / f"hw-{scheme}-env{env}-{traj}-{name}-s{seed}"
+        radio, spec = _radio(uri, latency, packet_loss, mocap)
+        att = setpoint == SetpointChoice.attitude
+        out = out or Path("runs") / (f"hw-{scheme}-env{env}-{traj}-{name}-s{seed}"
+                                     + ("-att" if att else ""))
         check_output_folder(out, "replace", force=force)
         m = resolve_method(name, model=model, bank=bank, env=env_, lab=lab_)
         params = get_vehicle(vehicle.value)
-        cfg = loop_config(m, lab_, params=params)
+        cfg = loop_config(m, lab_, params=params, **radio)
         if traj == "line":
             sc = training_scenario(context or "no_wind", params=params, lab=lab_)
         else:
             sc = environment_scenario(env, traj, corner=corner, context=context, params=params,
                                       lab=lab_)
-        link = _open(uri, cfg, sc, seed, params)
+        link = _open(uri, cfg, sc, seed, params, spec)
         link.connect()
     except (ValueError, ImportError, ConnectionError) as exc:
         _fail(str(exc))
@@ -162,7 +221,8 @@ def fly_command(
 
     t0 = time.perf_counter()
     try:
-        flight = fly_over_link(link, cfg, m.estimator, sc, safety=safety, progress=progress)
+        flight = fly_over_link(link, cfg, m.estimator, sc, safety=safety, progress=progress,
+                               setpoint="attitude" if att else "full_state")
     except FlightRefused as exc:
         link.close()
         _fail(str(exc))
@@ -171,7 +231,9 @@ def fly_command(
     wall = time.perf_counter() - t0
     meta = {"uri": uri, "env": env, "trajectory": traj, "method": name, "context": context,
             "seed": seed, "corner": corner, "vehicle": vehicle.value, "lab": lab_.name,
-            "wall_s": round(wall, 3)}
+            "setpoint": setpoint.value, "mocap": spec.as_option() if spec else None,
+            "latency_s": int(cfg.uplink.latency_frames) * float(cfg.frame_dt),
+            "loss_prob": float(cfg.uplink.loss_prob), "wall_s": round(wall, 3)}
     field = sc.field
     fans = [(field.fans.position_w[i], field.fans.direction_w[i])
             for i in range(field.n_fans) if float(field.fans.outlet_speed[i]) > 0]
@@ -194,6 +256,15 @@ def _report(metrics: dict, out: Path) -> None:
         console.print(f"{metrics['outcome']}: crashed at t = {metrics['crash_time_s']} s")
     for ev in metrics["events"]:
         _warn(f"t = {ev['t']:.2f} s: {ev['kind']} -> {ev['action']}: {ev['detail']}")
+    for w in metrics.get("warnings", []):  # a simulated latency beyond the design one
+        _warn(w)
+    radio = metrics.get("radio") or {}
+    if radio.get("link_quality") is not None:
+        line = f"radio: {100 * radio['link_quality']:.0f} % of the frames got a state packet"
+        if radio.get("state_to_setpoint_ms") is not None:
+            line += (f"; state age {radio['state_age_ms']['p50']:.0f} ms, setpoint age "
+                     f"{radio['setpoint_age_ms']['p50']:.0f} ms (p50)")
+        console.print(line)
     if timing["frames"]:
         console.print(f"off-board step per frame: p50 {timing['p50_ms']:.2f} ms, p99 "
                       f"{timing['p99_ms']:.2f} ms, max {timing['max_ms']:.2f} ms "

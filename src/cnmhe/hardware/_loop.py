@@ -1,8 +1,9 @@
 """The off-board loop over any link: pre-flight checks, the flight, its landing, its record.
 
 One frame (50 Hz): take the newest state packet (or hold the last one, marked not valid), run
-the compiled off-board step (estimator + setpoint), send the setpoint, check the safety limits,
-wait for the next frame. The reference (its rise is the take-off, its last segment the landing)
+the compiled off-board step (estimator + setpoint: a full-state one, or on the attitude path
+the Lee controller's roll, pitch, yaw rate and thrust), send it, check the safety limits, wait
+for the next frame. The reference (its rise is the take-off, its last segment the landing)
 is the one `cnmhe fly` flies, sampled on the same frame grid, so over the simulated Crazyflie
 the same seed flies the same flight.
 
