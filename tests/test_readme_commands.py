@@ -69,6 +69,10 @@ SMALL = {
     "cnmhe train --logs runs/logs --context updraft_high --out runs/logbank": ["--episodes", "1"],
     "cnmhe select --logs runs/logs --budget 2 --out runs/logbank": ["--episodes", "1"],
     "cnmhe replay runs/logs/*.parquet --bank runs/logbank --out runs/replay-bank": [],
+    "cnmhe hw check --uri sim://": [],
+    "cnmhe hw fly --uri sim:// --trajectory hover --method base --out runs/hw-sim": [],
+    "cnmhe hw fly --uri sim:// --trajectory hover --method base --setpoint attitude "
+    "--latency 0.06 --packet-loss 0.2 --out runs/hw-sim-radio": [],
 }
 
 
