@@ -18,6 +18,7 @@ from cnmhe.cli._outdir import claim as _claim
 from cnmhe.dynamics import vehicle as get_vehicle
 from cnmhe.experiments import loop_config, resolve_method
 from cnmhe.hardware import (
+    KEYS_HELP,
     SIM_SCHEME,
     CflibLink,
     FlightRefused,
@@ -25,6 +26,7 @@ from cnmhe.hardware import (
     MocapSpec,
     Safety,
     SimCrazyflie,
+    TerminalKeys,
     fly_over_link,
     uri_scheme,
     wait_first_state,
@@ -174,9 +176,16 @@ def fly_command(
     lab: Path = LAB,
     force: bool = typer.Option(False, "--force", help="replace OUT if it already holds a "
                                                       "run's files"),
+    no_key_land: bool = typer.Option(False, "--no-key-land",
+                                     help=f"do not land on a key ({KEYS_HELP}); Ctrl-C still "
+                                          "lands"),
 ):
     """Take off, fly the reference, land; write metrics.json (with the loop's timing and any
-    safety events), flight.parquet, log.parquet (the flight-log schema) and pictures."""
+    safety events), flight.parquet, log.parquet (the flight-log schema) and pictures.
+
+    While it flies, l, space or Enter lands the vehicle where it is, as Ctrl-C does (a second
+    Ctrl-C while landing stops the motors); the keys need a terminal on standard input.
+    """
     traj, name = trajectory.value, method.value
     try:
         scheme = uri_scheme(uri)
@@ -213,16 +222,29 @@ def fly_command(
     except (ValueError, ImportError, ConnectionError) as exc:
         _fail(str(exc))
 
+    shown = ["fly"]  # the phase last shown
+
     def progress(s: FrameStatus):
-        if round(s.t / float(cfg.frame_dt)) % 50 == 0:  # once a second
+        # once a second, and at once when the phase changes (a landing says why)
+        if round(s.t / float(cfg.frame_dt)) % 50 == 0 or s.phase != shown[0]:
+            shown[0] = s.phase
+            why = f" ({s.reason})" if s.reason and s.phase != "fly" else ""
             err_console.print(f"t {s.t:6.1f} s  {s.phase:5s}  error {s.error_m:6.3f} m  "
-                              f"battery {s.battery_v:4.2f} V  link {100 * s.link:3.0f} %",
+                              f"battery {s.battery_v:4.2f} V  link {100 * s.link:3.0f} %{why}",
                               highlight=False)
+
+    keys = None if no_key_land else TerminalKeys()
+    if keys is not None and keys.usable():
+        err_console.print(f"{KEYS_HELP} lands (as Ctrl-C); a second Ctrl-C while landing "
+                          "stops the motors", highlight=False)
+    elif keys is not None:
+        err_console.print("standard input is no terminal in the foreground: no key lands; "
+                          "Ctrl-C does", highlight=False)
 
     t0 = time.perf_counter()
     try:
         flight = fly_over_link(link, cfg, m.estimator, sc, safety=safety, progress=progress,
-                               setpoint="attitude" if att else "full_state")
+                               setpoint="attitude" if att else "full_state", keys=keys)
     except FlightRefused as exc:
         link.close()
         _fail(str(exc))

@@ -2,11 +2,12 @@
 the cflib adapter (a real Crazyflie; cflib is the optional ``[hardware]`` extra, imported only
 by `cnmhe.hardware._cflib` and only when a cflib URI is opened) with its optional
 motion-capture source (the extra's `motioncapture`, imported only by `cnmhe.hardware._mocap`),
-the attitude-and-thrust path, and the off-board loop with its safety checks. docs/hardware.md
-says what to buy, set and check."""
+the attitude-and-thrust path, and the off-board loop with its safety checks (a key of the
+terminal lands, as Ctrl-C does). docs/hardware.md says what to buy, set and check."""
 
 from cnmhe.hardware._attitude import AttitudeSetpoint, as_rpyt, attitude_command, from_rpyt
 from cnmhe.hardware._cflib import LOG_BLOCKS, CflibLink, LogBlock
+from cnmhe.hardware._keys import KEYS_HELP, LAND_KEYS, KeySource, ScriptedKeys, TerminalKeys
 from cnmhe.hardware._link import (
     CFLIB_SCHEMES,
     SETPOINT_KINDS,
@@ -32,9 +33,10 @@ from cnmhe.hardware._simcf import SimCrazyflie, SimFaults, SimTruth, sim_program
 
 __all__ = [
     "AttitudeSetpoint", "CflibLink", "LOG_BLOCKS", "LogBlock", "CFLIB_SCHEMES", "FlightRefused",
-    "FrameStatus", "LinkFlight", "MOCAP_SYSTEMS", "MocapSource", "MocapSpec", "OffboardStep",
-    "SETPOINT_KINDS", "SIM_SCHEME", "SetpointKind", "as_rpyt", "attitude_command", "from_rpyt",
-    "Safety", "SafetyEvent", "SimCrazyflie", "SimFaults", "SimTruth", "StatePacket",
-    "VehicleLink", "as_meas", "fly_over_link", "frame_info", "reference_setpoint",
-    "sim_programs", "tilt_deg", "uri_scheme", "wait_first_state",
+    "FrameStatus", "KEYS_HELP", "KeySource", "LAND_KEYS", "LinkFlight", "MOCAP_SYSTEMS",
+    "MocapSource", "MocapSpec", "OffboardStep", "SETPOINT_KINDS", "SIM_SCHEME", "SetpointKind",
+    "as_rpyt", "attitude_command", "from_rpyt", "Safety", "SafetyEvent", "ScriptedKeys",
+    "SimCrazyflie", "SimFaults", "SimTruth", "StatePacket", "TerminalKeys", "VehicleLink",
+    "as_meas", "fly_over_link", "frame_info", "reference_setpoint", "sim_programs", "tilt_deg",
+    "uri_scheme", "wait_first_state",
 ]

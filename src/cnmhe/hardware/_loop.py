@@ -11,8 +11,9 @@ Safety (each a `SafetyEvent` in the result, tested on the simulated Crazyflie):
 battery below the limit -> refused before anything flies; a state outside the geofence ->
 land; no state for `state_timeout_s` -> hold the last setpoint `hold_s`, then land; a tilt
 beyond the limit -> stop the motors; KeyboardInterrupt (Ctrl-C) -> land (a second one during
-the landing stops the motors). Landings are the vehicle's own (`link.land`), so they do not
-depend on the off-board side; the firmware's own setpoint timeout stays in force on hardware.
+the landing stops the motors); a landing key (l, space or Enter, `TerminalKeys`) -> land, as
+Ctrl-C. Landings are the vehicle's own (`link.land`), so they do not depend on the off-board
+side; the firmware's own setpoint timeout stays in force on hardware.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cnmhe.control import Setpoint
+from cnmhe.hardware._keys import KeySource
 from cnmhe.hardware._link import SetpointKind, StatePacket, VehicleLink, tilt_deg
 from cnmhe.hardware._offboard import OffboardStep, as_meas, frame_info
 from cnmhe.hardware._safety import FlightRefused, Safety
@@ -37,8 +39,8 @@ _AIRBORNE_M = 0.1  # m above the floor: a flight that ends higher lands before i
 
 
 class SafetyEvent(NamedTuple):
-    """t (s, vehicle clock), kind ("geofence", "state_lost", "tilt", "interrupt"), what was
-    done ("land", "stop") and a sentence for a person."""
+    """t (s, vehicle clock), kind ("geofence", "state_lost", "tilt", "interrupt", "key"), what
+    was done ("land", "stop") and a sentence for a person."""
 
     t: float
     kind: str
@@ -48,13 +50,15 @@ class SafetyEvent(NamedTuple):
 
 class FrameStatus(NamedTuple):
     """What the progress line shows: t (s), phase ("fly", "hold", "land"), position error (m,
-    NaN without state), battery (V), link quality (0..1)."""
+    NaN without state), battery (V), link quality (0..1), and why it holds, lands or stopped
+    (the safety event's kind; "" while it flies and when the reference itself ends)."""
 
     t: float
     phase: str
     error_m: float
     battery_v: float
     link: float
+    reason: str = ""
 
 
 @dataclass
@@ -135,7 +139,8 @@ def wait_first_state(link: VehicleLink, timeout_s: float = 2.0) -> StatePacket:
 def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *,
                   safety: Safety | None = None, n_frames: int | None = None,
                   progress: Callable[[FrameStatus], None] | None = None,
-                  setpoint: SetpointKind = "full_state") -> LinkFlight:
+                  setpoint: SetpointKind = "full_state",
+                  keys: KeySource | None = None) -> LinkFlight:
     """Fly the scenario's reference over a connected link with `estimator`, then land.
 
     Args:
@@ -151,6 +156,10 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
             carrying the estimate) or "attitude" (this project's Lee controller runs here and
             sends roll, pitch, yaw rate and thrust). The hold after a state loss is a
             full-state setpoint either way: without state, only the vehicle can hold itself.
+        keys: polled once per frame while the reference flies; a landing key lands the vehicle
+            as Ctrl-C does (`TerminalKeys` of the terminal; `ScriptedKeys` in tests). Entered
+            at take-off (a terminal goes into cbreak mode), left on every way out (its mode
+            restored). None: no keys.
     Returns:
         LinkFlight. Raises FlightRefused (nothing flown) on a low battery or no state.
     """
@@ -177,16 +186,18 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
                      np.asarray(tau, float), int(tag), sent, phase))
         if progress is not None:
             err = float(np.linalg.norm(np.asarray(last.p_w) - np.asarray(p_ref)))
-            progress(FrameStatus(k * dt, phase, err, link.battery_v(), link.link_quality()))
+            progress(FrameStatus(k * dt, phase, err, link.battery_v(), link.link_quality(),
+                                 why))
 
-    k, since_state, outcome = 0, 0.0, "completed"
+    k, since_state, outcome, why = 0, 0.0, "completed", ""
     F = tau = zero3
     tag = -1
     p_cmd, yaw_cmd = np.asarray(sc.ref_p[0], float), float(sc.ref_yaw[0])
 
     def landing(kind: str, k: int) -> int:
         """Frames of the vehicle's own landing from where it is, then the motors stop."""
-        nonlocal last, outcome
+        nonlocal last, outcome, why
+        why = kind
         z = float(last.p_w[2])
         duration = safety.land_duration_s(z - floor_z)
         link.land(floor_z, duration)
@@ -210,7 +221,8 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
         return k
 
     def stop(kind: str, k: int) -> int:
-        nonlocal outcome
+        nonlocal outcome, why
+        why = kind
         link.stop()
         outcome = f"stopped: {kind}"
         if kind == "tilt":
@@ -219,6 +231,8 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
                                       f"{safety.max_tilt_deg:.0f} deg: motors stopped"))
         return k
 
+    if keys is not None:  # at take-off: a terminal goes into cbreak mode (left in `finally`)
+        keys.__enter__()
     try:
         while k < n:
             pkt = link.latest_state()
@@ -237,10 +251,17 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
                                           f"flight space + {safety.fence_margin_m} m"))
                 k = landing("geofence", k)
                 break
+            key = keys.poll(k) if keys is not None else None
+            if key is not None:  # as Ctrl-C, but seen before this frame's setpoint: land now
+                name = {" ": "space", "\r": "Enter", "\n": "Enter"}.get(key, key)
+                events.append(SafetyEvent(k * dt, "key", "land", f"key {name} pressed: landing"))
+                k = landing("key", k)
+                break
             if since_state >= safety.state_timeout_s - 1e-9:
                 events.append(SafetyEvent(k * dt, "state_lost", "land", f"no state for "
                                           f"{since_state * 1e3:.0f} ms: hold {safety.hold_s} s, "
                                           "then land"))
+                why = "state_lost"
                 hold = command(cfg, _hold_setpoint(p_cmd, yaw_cmd), jnp.zeros(3), jnp.zeros(3))
                 for _ in range(round(safety.hold_s / dt)):
                     pkt = link.latest_state()
@@ -278,6 +299,9 @@ def fly_over_link(link: VehicleLink, cfg: LoopConfig, estimator, sc: Scenario, *
             rows.append((k * dt, last, False, p_cmd, F, tau, tag, False, "fly"))
         link.wait_frame()  # frame k recorded, the vehicle not yet past it
         k = landing("interrupt", k + 1)
+    finally:
+        if keys is not None:  # the terminal's own mode back, however the flight ended
+            keys.__exit__(None, None, None)
 
     t, packets, valid, p_ref, Fs, taus, tags, sent, phase = zip(*rows, strict=True)
     stacked = StatePacket(*(np.stack([np.asarray(x, float) for x in col])
