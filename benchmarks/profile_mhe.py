@@ -72,6 +72,7 @@ from cnmhe.sim import (  # noqa: E402
     stack_scenarios,
 )
 from profile_frame import (  # noqa: E402
+    _REFS,
     Row,
     build,
     machine,
@@ -81,8 +82,6 @@ from profile_frame import (  # noqa: E402
 )
 
 cnmhe.configure()  # float64, CPU devices, compile cache: before any array
-
-_REFS = ("ref_p", "ref_v", "ref_a", "ref_j", "ref_yaw", "ref_yaw_rate")
 
 
 def flight_packets(B: int, n: int):
