@@ -9,12 +9,18 @@ and every worker process call `configure()` once, first thing, before any array 
   (CNMHE_JAX_CACHE="" switches it off, another path moves it). It is given a size cap, which is
   what makes JAX take a file lock around each read and write: without one, a worker could read
   an entry another process was still writing and abort inside XLA's deserialiser.
+CNMHE_COMPILE_LOG=PATH makes a process append, when it exits, one JSON line per program it
+traced or compiled (what, how long, which command and which test), for finding where a run's time
+goes (`scripts/compile_report.py` sums a run's lines).
 A library user who builds on cnmhe calls it too (`cnmhe.configure()`).
 """
 
 from __future__ import annotations
 
+import atexit
+import json
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +31,7 @@ from cnmhe.runtime._devices import configure_cpu_devices
 CACHE_ENV = "CNMHE_JAX_CACHE"
 DEFAULT_CACHE = Path("~/.cache/cnmhe/jax")
 CACHE_MAX_BYTES = 4 << 30  # least-recently-used entries go beyond 4 GiB
+COMPILE_LOG_ENV = "CNMHE_COMPILE_LOG"
 
 
 @dataclass(frozen=True)
@@ -62,5 +69,31 @@ def configure(*, x64: bool = True) -> Runtime:
         jax.config.update("jax_compilation_cache_dir", folder)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
         jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
+    if os.environ.get(COMPILE_LOG_ENV):
+        _log_compiles(os.environ[COMPILE_LOG_ENV])
     _configured = Runtime(x64=x64, cpu_devices=devices, cache_dir=folder)
     return _configured
+
+
+def _log_compiles(path: str) -> None:
+    """Record JAX's trace, lowering and compile events (compile includes a cache load) of this
+    process and append them to `path` at exit, one JSON line each."""
+    events: list[dict] = []
+    kinds = {"/jax/core/compile/jaxpr_trace_duration": "trace",
+             "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
+             "/jax/core/compile/backend_compile_duration": "compile"}
+
+    def listen(event: str, seconds: float, **meta) -> None:
+        if event in kinds:
+            events.append({"kind": kinds[event], "s": round(seconds, 4),
+                           "fun": str(meta.get("fun_name", "")),
+                           "test": os.environ.get("PYTEST_CURRENT_TEST", "")})
+
+    def write() -> None:
+        command = " ".join(sys.argv)
+        with open(path, "a") as out:
+            for e in events:
+                out.write(json.dumps({**e, "pid": os.getpid(), "command": command}) + "\n")
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    atexit.register(write)
