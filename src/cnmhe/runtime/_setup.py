@@ -83,9 +83,9 @@ def _log_compiles(path: str) -> None:
              "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
              "/jax/core/compile/backend_compile_duration": "compile"}
 
-    def listen(event: str, seconds: float, **meta) -> None:
+    def listen(event: str, duration_secs: float, **meta: str | int) -> None:
         if event in kinds:
-            events.append({"kind": kinds[event], "s": round(seconds, 4),
+            events.append({"kind": kinds[event], "s": round(duration_secs, 4),
                            "fun": str(meta.get("fun_name", "")),
                            "test": os.environ.get("PYTEST_CURRENT_TEST", "")})
 
