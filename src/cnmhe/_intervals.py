@@ -35,7 +35,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
 
 # Below this many values a table prints the mean and a warning, no interval (n = 2: t = 12.7).
 FEW_FOR_INTERVAL = 3
@@ -72,6 +71,8 @@ def mean_interval(values, confidence: float = 0.95) -> tuple[float, float, float
     y = np.log(x)
     s2 = float(y.var(ddof=1))
     centre = float(y.mean()) + s2 / 2
+    from scipy import stats  # here, not at import: scipy.stats takes a second to load
+
     half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * math.sqrt(s2 / n
                                                                        + s2**2 / (2 * (n - 1)))
     # Two values five decades apart overflow exp: the interval is then [0, inf).

@@ -14,8 +14,6 @@ from typing import NamedTuple
 
 import numpy as np
 from jaxtyping import Float
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel
 
 
 @dataclass(frozen=True)
@@ -96,6 +94,10 @@ def gp_predict(x_train: Float[np.ndarray, "k d"], y_train: Float[np.ndarray, " k
                          f"{x_train.shape} and y_train {y_train.shape}")
     if not (np.all(np.isfinite(x_train)) and np.all(np.isfinite(y_train))):
         raise ValueError("gp_predict: training inputs and targets must be finite")
+    # here, not at import: a command that fits no GP does not load scikit-learn
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
     mean, scale = target_standardisation(y_train, config)
     kernel = (ConstantKernel(1.0, constant_value_bounds="fixed")
               * RBF(config.length_scale, length_scale_bounds="fixed"))
