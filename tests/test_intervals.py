@@ -65,7 +65,9 @@ def test_enough_values_carry_no_warning_and_edge_cases_are_explicit():
 def test_interval_is_positive_ordered_and_scales_with_the_data(xs, c, conf):
     m, lo, hi = mean_interval(xs, conf)
     assert 0 <= lo <= hi and not math.isnan(hi)
-    if max(xs) / min(xs) < 1e4:  # a spread a metric can have: strictly positive, finite
+    # A spread a metric can have, with enough values for a printed interval: strictly
+    # positive and finite (with two values, t = 63.7 at 99 %, exp overflows: [61, 0.25]).
+    if max(xs) / min(xs) < 1e4 and len(xs) >= FEW_FOR_INTERVAL:
         assert 0 < lo <= hi < math.inf
     m2, lo2, hi2 = mean_interval([c * x for x in xs], conf)
     assert (m2, lo2, hi2) == pytest.approx((c * m, c * lo, c * hi), rel=1e-9)

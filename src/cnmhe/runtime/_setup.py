@@ -67,11 +67,9 @@ def configure(*, x64: bool = True) -> Runtime:
     folder = cache_dir()
     if folder:
         jax.config.update("jax_compilation_cache_dir", folder)
-        # Every program, however small: a command compiles hundreds of small ones (array
-        # operations outside jit, 20-100 ms each) that the next command then loads in a few ms
-        # (`cnmhe fly` run twice: 2.6 s of compiles in the second run with a 2 s floor, 0.8 s
-        # with none).
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        # Not the small programs: a cache write and lookup cost more than their compile (a
+        # floor of 0 s made the test suite's small compiles 598 -> 763 s, measured).
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 2.0)
         jax.config.update("jax_compilation_cache_max_size", CACHE_MAX_BYTES)
     if os.environ.get(COMPILE_LOG_ENV):
         _log_compiles(os.environ[COMPILE_LOG_ENV])
