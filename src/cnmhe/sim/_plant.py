@@ -257,7 +257,8 @@ def plant_step(
     # away (the stages differ by O(dt)), instead of solving from scratch.
     # Stages 2-4 are one loop body (k_i = f(state + c_i dt k_{i-1}), summed with weights 2, 2,
     # 1): the same arithmetic as written out, but XLA compiles the stage once, not three times
-    # (the base flight's program compiles in about 40 % less time, and runs no slower).
+    # (a base flight's program compiled in 20 % less time idle, 40 % under load, and one
+    # flight ran about 30 % faster).
     def stage(carry, c_w):
         k, total = carry
         k = _derivative_and_output(params, geom, _axpy(c_w[0] * dt, k, state), cmd,
