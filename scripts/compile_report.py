@@ -6,7 +6,8 @@
 Prints the totals, then the seconds by test file (a README command's process counts for the
 test that ran it), by command, and the programs that cost most (a name compiled many times is
 a program built for many shapes or settings). A compile that the persistent cache answered is
-counted too, with the short time its load took.
+counted too, with the time its load took (seconds for a large program: the closed-loop
+gradient's executable loads in 7-18 s).
 """
 
 from __future__ import annotations

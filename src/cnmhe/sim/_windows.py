@@ -95,7 +95,7 @@ def _value_and_grad(trainable, rest, cfg, sc, carry, k0, tau_v):
     # carry of the loops then has a tangent from the start, so JAX linearises each loop body
     # once instead of once per step of its search for the carries that depend on the
     # parameters (3 passes of the frame, 5 of the tick). The gradient in the parameters is the
-    # same, bit for bit; tracing takes a quarter less time and compiling a fifth less.
+    # same, bit for bit; tracing takes a quarter less time, trace and compile a fifth less.
     floats, others = eqx.partition(carry, eqx.is_inexact_array)
 
     def loss(tr, floats):
