@@ -1,7 +1,8 @@
 """Training from logs flown side by side (`cnmhe.logs._batch`): a batch of one log is the
-sequential pass exactly, two copies of a log are that log (the mean of equal gradients),
-blank padding logs never update, one compiled chunk serves every length, and the training
-source records how it batched."""
+sequential pass exactly, two unstaggered copies of a log are that log (the mean of equal
+gradients), a staggered log is its two pieces flown from fresh starts, blank padding logs never
+update, one compiled chunk serves every length, and the training source records how it
+batched."""
 
 import dataclasses
 
@@ -22,7 +23,7 @@ from cnmhe.logs import (
     log_loss,
     training_flights,
 )
-from cnmhe.logs._batch import _batch_chunk, fly_batch, stack_flights
+from cnmhe.logs._batch import _batch_chunk, fly_batch, stack_flights, stagger_offsets
 from cnmhe.logs._train import TRAIN_CHUNK, fly_chunked
 from flightfixtures import write_wind_logs
 
@@ -38,12 +39,13 @@ def flights(tmp_path_factory):
     return training_flights([ls.preps[i] for i in idx], [ls.names[i] for i in idx]), ls.vehicle
 
 
-def _learner(vehicle):
+def _learner(vehicle, lr=None):
+    cfg = CFG if lr is None else default_log_config(episodes=1, lr=lr)
     net = build_net("weightnet", jax.random.key(0), WeightMap(horizon=10), 0.02,
-                    features=CFG.features)
-    opt = CFG.optimiser.init(eqx.filter(net, eqx.is_array))
+                    features=cfg.features)
+    opt = cfg.optimiser.init(eqx.filter(net, eqx.is_array))
     mhe = MHEConfig(horizon=10, dt=0.02, vehicle=vehicle)
-    return learner(CFG, mhe, log_loss(CFG.loss), net, opt, delay=0)
+    return learner(cfg, mhe, log_loss(cfg.loss), net, opt, delay=0)
 
 
 def _leaves(tree):
@@ -68,15 +70,52 @@ def test_two_copies_of_a_log_learn_as_that_log_and_blanks_never_update(flights):
     fl, vehicle = flights
     est = _learner(vehicle)
     chunks = stack_flights(fl[:1], TRAIN_CHUNK, n_devices=2)  # the log and a blank
-    meas, info = chunks[0]
+    meas, info, restart = chunks[0]
     assert meas.valid.shape[:2] == (2, TRAIN_CHUNK) and not np.any(np.asarray(meas.valid)[1])
-    assert np.all(np.isnan(np.asarray(info.F_true_w)[1]))
+    assert np.all(np.isnan(np.asarray(info.F_true_w)[1])) and not np.any(np.asarray(restart))
     one = fly_batch(est, chunks)
-    two = fly_batch(est, stack_flights([fl[0], fl[0]], TRAIN_CHUNK, n_devices=2))
+    two = fly_batch(est, stack_flights([fl[0], fl[0]], TRAIN_CHUNK, n_devices=2,
+                                       stagger=False))
     assert int(two.n_updates) == 2 * int(one.n_updates) > 0
     assert float(two.loss_sum) == pytest.approx(2 * float(one.loss_sum), rel=1e-10)
     for a, b in zip(_leaves(two.params), _leaves(one.params), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-14)
+
+
+def test_staggered_logs_start_evenly_spread_and_hold_every_packet_once(flights):
+    assert stagger_offsets([30] * 18)[:4] == [0, 1, 3, 5] and stagger_offsets([2, 2]) == [0, 1]
+    assert stagger_offsets([4, 7, 9]) == [0, 2, 6]  # log b at chunk b n_b // B
+    fl, _ = flights
+    T = len(fl[0].meas.valid)
+    assert T == 2 * TRAIN_CHUNK  # 3 s at 50 Hz, padded to two chunks
+    chunks = stack_flights([fl[0], fl[0]], TRAIN_CHUNK, n_devices=2)
+    t = np.concatenate([np.asarray(c[1].t) for c in chunks], 1)
+    restart = np.stack([np.asarray(c[2]) for c in chunks], 1)
+    t0 = np.asarray(fl[0].info.t)
+    np.testing.assert_array_equal(t[0], t0)  # the first log as it is
+    np.testing.assert_array_equal(t[1], np.roll(t0, -TRAIN_CHUNK))  # the second from chunk 1
+    np.testing.assert_array_equal(restart, [[False, False], [False, True]])
+
+
+@pytest.mark.slow  # a learner of its own learning rate: a program of its own
+def test_a_staggered_log_learns_as_its_two_pieces_from_fresh_starts(flights):
+    # With a vanishing learning rate the network stays put, so each window's loss depends only
+    # on the packets before it since the log (re)started: the staggered copy of a log (chunk 1,
+    # then chunk 0 with a fresh MHE) must give the losses of those two pieces flown alone.
+    fl, vehicle = flights
+    est = _learner(vehicle, lr=1e-300)
+    f = fl[0]
+    piece = lambda a, b: dataclasses.replace(
+        f, meas=jax.tree.map(lambda x: x[a:b], f.meas), info=jax.tree.map(lambda x: x[a:b], f.info))
+    C = TRAIN_CHUNK
+    whole = fly_batch(est, stack_flights([f], C, n_devices=2))
+    staggered = fly_batch(est, stack_flights([f, f], C, n_devices=2))
+    pieces = fly_batch(est, stack_flights([piece(C, 2 * C), piece(0, C)], C, n_devices=2,
+                                          stagger=False))
+    assert 0 < int(pieces.n_updates) < int(whole.n_updates)  # the restart's warm-up learns not
+    assert int(staggered.n_updates) == int(whole.n_updates) + int(pieces.n_updates)
+    assert float(staggered.loss_sum) == pytest.approx(
+        float(whole.loss_sum) + float(pieces.loss_sum), rel=1e-10)
 
 
 def test_one_compiled_chunk_serves_every_log_length(flights):

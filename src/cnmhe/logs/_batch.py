@@ -12,6 +12,16 @@ compile once for every log length.
 With a batch of one log this is the sequential step exactly (the mean of one gradient is that
 gradient); with more, an episode takes one Adam step per packet of the longest log instead of
 one per packet of every log, each on a less noisy gradient.
+
+The logs are staggered (`stack_flights`, stagger=True): log b of B starts about b/B of the way
+into its packets (at a chunk's start), runs to its end, and goes on from its first packet with
+a fresh MHE (as at the log's start; the warm-up of N packets takes no update again; the
+restart is applied before the chunk's scan, so the step itself is unchanged). Unstaggered,
+packet k of every log is the same moment of the flight (logs of one context fly one route),
+so the mean gradient follows the flight's phase and the network at an episode's end is
+fitted to the end of the flight. Measured on 18 simulated 60 s logs of updraft_high (lr 1e-4),
+the loss on the training logs of the network after each episode went 0.10 (the start) -> 0.26,
+1.13, 0.30, 0.12, 0.09; staggered 0.10 -> 0.017, 0.013, 0.011 (docs/flight_logs.md).
 """
 
 from __future__ import annotations
@@ -97,29 +107,75 @@ def strong(tree):
 
 
 @eqx.filter_jit
-def _batch_chunk(est: LearningNeuroMHE, st: BatchState, meas, info) -> BatchState:
+def _batch_chunk(est: LearningNeuroMHE, st: BatchState, meas, info, restart) -> BatchState:
+    """The chunk's packets as one scan; first, the logs marked by `restart` (B,) start again
+    at the chunk's first packet: a fresh MHE and target ring, as `_batch_init` gives."""
+    fresh = jax.vmap(lambda m: est.init(_first_packet(m)))(meas)
+    pick = lambda f, o: jnp.where(restart.reshape((-1,) + (1,) * (o.ndim - 1)), f, o)
+    st = st._replace(mhe=jax.tree.map(lambda f, o: pick(f, o).astype(o.dtype), fresh.mhe, st.mhe),
+                     ring=pick(fresh.ring, st.ring))
     tm = lambda x: jnp.swapaxes(x, 0, 1)  # (B, T, ...) -> (T, B, ...) for the scan
     st, _ = jax.lax.scan(lambda s, p: _batch_step(est, s, p), st,
                          (jax.tree.map(tm, meas), jax.tree.map(tm, info)))
     return st
 
 
-def stack_flights(flights: Sequence, chunk: int, n_devices: int | None = None) -> list:
-    """`flights` (`LogFlight`s) side by side, cut into chunks: [(meas, info)] with leaves of
-    shape (B', chunk, ...). The logs are padded to the longest (a multiple of `chunk`) with lost
+def stagger_offsets(n_chunks: Sequence[int]) -> list[int]:
+    """The chunk each of B logs starts at when staggered: log b of n_b chunks at chunk
+    b n_b // B (the first at its start), so that the batch's logs are at B evenly spread
+    moments of their flights at every step."""
+    B = len(n_chunks)
+    return [b * int(n) // B for b, n in enumerate(n_chunks)]
+
+
+def _rotated(f, offset: int, chunk: int):
+    """(meas, info, restart) of log `f` (padded to a multiple of `chunk`) started at its chunk
+    `offset`: its chunks [offset, n) then [0, offset), and per chunk whether the log restarts
+    there (its chunk 0, when offset > 0; the padding of its last chunk comes just before)."""
+    T = len(f.meas.valid)
+    n = T // chunk
+    order = np.roll(np.arange(T), -offset * chunk)
+    take = lambda a: np.asarray(a)[order]
+    restart = np.zeros(n, bool)
+    if offset:
+        restart[n - offset] = True
+    return jax.tree.map(take, f.meas), jax.tree.map(take, f.info), restart
+
+
+def stack_flights(flights: Sequence, chunk: int, n_devices: int | None = None,
+                  stagger: bool = True) -> list:
+    """`flights` (`LogFlight`s, each padded to a multiple of `chunk`) side by side, cut into
+    chunks: [(meas, info, restart)] with leaves of shape (B', chunk, ...) and restart (B',).
+    With `stagger` each log starts at its `stagger_offsets` chunk and restarts from its first
+    one where restart is set (module docstring). The logs are padded to the longest with lost
     packets, and the batch to a B' that the CPU devices divide with blank logs (every packet
     lost, no reference force: they never update); each chunk is split over the devices
     (`shard_batch`). Every chunk of every batch of B' logs has the same shapes: one compile."""
     n_devices = n_devices or len(batch_devices())
+    for f in flights:
+        if len(f.meas.valid) % chunk:
+            raise ValueError(f"log {f.name}: {len(f.meas.valid)} packets is not a multiple of "
+                             f"chunk = {chunk} (pad it with `training_flights`)")
     L = padded_length([len(f.meas.valid) for f in flights], chunk)
-    items = [pad_packets(f.meas, f.info, L) for f in flights]
-    blank_m, blank_i = items[0]
+    offsets = (stagger_offsets([len(f.meas.valid) // chunk for f in flights]) if stagger
+               else [0] * len(flights))
+    items = []
+    for f, o in zip(flights, offsets, strict=True):
+        meas, info, restart = _rotated(f, o, chunk)
+        meas, info = pad_packets(meas, info, L)
+        items.append((meas, info, np.concatenate([restart, np.zeros(L // chunk - len(restart),
+                                                                    bool)])))
+    blank_m, blank_i, _ = items[0]
     blank = (blank_m._replace(valid=np.zeros_like(np.asarray(blank_m.valid))),
-             blank_i._replace(F_true_w=np.full_like(np.asarray(blank_i.F_true_w), np.nan)))
+             blank_i._replace(F_true_w=np.full_like(np.asarray(blank_i.F_true_w), np.nan)),
+             np.zeros(L // chunk, bool))
     items += [blank] * (-len(items) % n_devices)
     stacked = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *items)
-    return [shard_batch(jax.tree.map(lambda x, a=a: x[:, a:a + chunk], stacked))
-            for a in range(0, L, chunk)]
+    meas, info, restart = stacked
+    return [shard_batch((jax.tree.map(lambda x, a=a: x[:, a * chunk:(a + 1) * chunk], meas),
+                         jax.tree.map(lambda x, a=a: x[:, a * chunk:(a + 1) * chunk], info),
+                         restart[:, a]))
+            for a in range(L // chunk)]
 
 
 def fly_batch(est: LearningNeuroMHE, chunks: Sequence) -> BatchState:
@@ -128,6 +184,6 @@ def fly_batch(est: LearningNeuroMHE, chunks: Sequence) -> BatchState:
     st = _batch_init(est, chunks[0][0])
     # the per-log state split over the devices as the chunks leave it (else a second compile)
     st = st._replace(mhe=shard_batch(st.mhe), ring=shard_batch(st.ring))
-    for meas, info in chunks:
-        st = _batch_chunk(est, st, meas, info)
+    for meas, info, restart in chunks:
+        st = _batch_chunk(est, st, meas, info, restart)
     return st
