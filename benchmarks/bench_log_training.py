@@ -14,8 +14,11 @@ bench_replay.py); with --logs, the training logs of --context in DIR (the split 
 
 Each batch size trains from the hand-tuned start for at most --episodes episodes (the stop rule
 of `cnmhe train --logs` applies); batch 0 means all the logs at once. The table gives the wall
-time of the whole training (the first episode compiles), of one later episode, the episodes run
-and the last episode's mean loss. JSON keys: rows (one per batch size), the set-up, the machine.
+time of the whole training (the first episode compiles), of one later episode, the episodes run,
+the last episode's mean loss (the running loss, taken while the network learns) and the trained
+network's own loss on the training logs (one more pass with a vanishing learning rate: the
+network as the model file keeps it). JSON keys: rows (one per batch size), the set-up, the
+machine.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import json
 import platform
 import time
 
+import equinox as eqx
 import jax
 import numpy as np
 
@@ -36,6 +40,7 @@ from cnmhe.logs._estimators import example_log_paths
 from cnmhe.logs._logset import load_log_set
 from cnmhe.logs._replay import prepare_log
 from cnmhe.logs._train import (
+    LogTraining,
     check_log_folder,
     default_log_config,
     train_from_logs,
@@ -72,6 +77,15 @@ def folder_flights(folder, context: str):
             ls.vehicle)
 
 
+def net_loss(flights, vehicle, net) -> float:
+    """The mean window loss of `net` on `flights` without learning (a learning rate of 1e-300:
+    the network does not move), all logs side by side."""
+    cfg = default_log_config(episodes=1, lr=1e-300)
+    src = LogTraining(flights, "bench", cfg, vehicle, batch=None)
+    _, _, sums = src.run(0, [net], [cfg.optimiser.init(eqx.filter(net, eqx.is_array))])
+    return float(sums[0, 0] / max(sums[0, 2], 1))
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--logs", default=None, help="folder of logs (default: repeated examples)")
@@ -101,16 +115,18 @@ def main(argv=None) -> dict:
                      "episode_s": min(later) if later else None,
                      "first_episode_s": res.curve[0]["wall_s"], "episodes": len(res.curve),
                      "converged": res.converged, "last_mean_loss": res.curve[-1]["mean_loss"],
+                     "net_loss": net_loss(flights, vehicle, res.net),
                      "updates_per_episode": res.curve[-1]["updates"]})
     print(f"training from {len(flights)} logs ({frames} frames, "
           f"{frames / RATE_HZ / len(flights):.0f} s each), at most {args.episodes} episodes, "
           f"{len(batch_devices())} CPU device(s)")
     print(f"{'batch':>6} {'total s':>8} {'1st ep s':>9} {'ep s':>7} {'episodes':>8} "
-          f"{'updates/ep':>10} {'last loss':>10}")
+          f"{'updates/ep':>10} {'last loss':>10} {'net loss':>9}")
     for r in rows:
         ep = "-" if r["episode_s"] is None else f"{r['episode_s']:.1f}"
         print(f"{r['batch']:>6} {r['wall_s']:>8.1f} {r['first_episode_s']:>9.1f} {ep:>7} "
-              f"{r['episodes']:>8} {r['updates_per_episode']:>10} {r['last_mean_loss']:>10.4g}")
+              f"{r['episodes']:>8} {r['updates_per_episode']:>10} {r['last_mean_loss']:>10.4g} "
+              f"{r['net_loss']:>9.4g}")
     out = {"rows": rows, "n_logs": len(flights), "frames": frames, "episodes": args.episodes,
            "logs": args.logs or f"example packets repeated to {args.seconds:g} s",
            "machine": {"platform": platform.platform(), "processor": platform.processor(),
