@@ -11,13 +11,15 @@ schema (Parquet with the metadata embedded), with the measured residual force co
   wind contexts, one per quadrant).
 
 Usage:  python scripts/make_example_logs.py [--out DIR] [--contexts all|A,B,...] [--seeds N]
-        [--no-env3] [--seconds S] [--mass KG]
+        [--first-seed K] [--no-env3] [--seconds S] [--mass KG]
 Deterministic for a JAX version and machine (seeded keys); takes about a minute. With
 `--contexts all --seeds 3 --no-env3 --out runs/simlogs` it writes a larger set (13 contexts x 3
 flights) to try `cnmhe select --logs` on. `--mass 2.0` flies a generic quadrotor of that mass
 instead (`cnmhe.dynamics.generic_quadrotor`, inertia scaled as m L^2 from the Crazyflie's; the
 default Lee gains scale with the mass and inertia, so that it flies alike), its logs named
-"generic" with the vehicle's arm length and rotor drag in the metadata.
+"generic" with the vehicle's arm length and rotor drag in the metadata. `--first-seed K` flies
+seeds K .. K + N - 1 (fresh flights to hold out: the logs of seeds 0 .. N - 1 are those of an
+earlier run, so a model trained on those never saw these).
 """
 
 from __future__ import annotations
@@ -81,6 +83,8 @@ def main(argv=None) -> int:
     ap.add_argument("--contexts", default=",".join(CONTEXTS),
                     help="comma-separated training contexts, or 'all' (default: the three)")
     ap.add_argument("--seeds", type=int, default=len(SEEDS), help="flights per context")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="the first flight's seed (the flights are seeds K .. K + N - 1)")
     ap.add_argument("--no-env3", action="store_true", help="skip the environment-3 figure-8")
     ap.add_argument("--seconds", type=float, default=None,
                     help="length of each training-line flight (s; default the line's own, "
@@ -94,6 +98,8 @@ def main(argv=None) -> int:
                 else [context_by_name(c.strip()).name for c in args.contexts.split(",")])
     if args.seeds < 1:
         ap.error("--seeds must be >= 1")
+    if args.first_seed < 0:
+        ap.error(f"--first-seed {args.first_seed}: give a seed >= 0")
     if args.seconds is not None and not args.seconds > 0:
         ap.error("--seconds must be > 0")
     n_frames = None if args.seconds is None else round(args.seconds / FRAME_DT)
@@ -102,7 +108,8 @@ def main(argv=None) -> int:
     written = []
 
     # Training lines: one batch of flights (same length), one compile.
-    cases = [(c, s) for c in contexts for s in range(args.seeds)]
+    cases = [(c, s) for c in contexts
+             for s in range(args.first_seed, args.first_seed + args.seeds)]
     scs = [training_scenario(c, n_frames=n_frames) for c, _ in cases]
     n = int(scs[0].ref_p.shape[0])
     rec, carry = simulate(cfg, PacketRecorder(ZeroEstimator(), n), stack_scenarios(scs),

@@ -132,12 +132,12 @@ def test_one_compiled_chunk_serves_every_log_length(flights):
     assert _batch_chunk._cached._cache_size() == n
 
 
-def test_the_source_flies_logs_one_after_another_by_default_and_says_how(flights):
+def test_the_source_flies_all_logs_side_by_side_by_default_and_says_how(flights):
     fl, vehicle = flights
-    one = LogTraining(fl, "gusty", CFG, vehicle)
-    assert one.batch == 1 and one.n_samples == 2 and one.meta(0)["training"]["batch"] == 1
-    src = LogTraining(fl, "gusty", CFG, vehicle, batch=None)
+    src = LogTraining(fl, "gusty", CFG, vehicle)
     assert src.batch == 2 and src.n_samples == 1 and src.meta(0)["training"]["batch"] == 2
+    one = LogTraining(fl, "gusty", CFG, vehicle, batch=1)
+    assert one.batch == 1 and one.n_samples == 2 and one.meta(0)["training"]["batch"] == 1
     assert LogTraining(fl, "gusty", CFG, vehicle, batch=5).batch == 2
     with pytest.raises(ValueError, match="batch = 0"):
         LogTraining(fl, "gusty", CFG, vehicle, batch=0)

@@ -22,6 +22,7 @@ from cnmhe.contextual import load_bank
 from cnmhe.io import LogValidationError, ValidationConfig, atomic_write_text
 from cnmhe.learning import LossConfig, LossKind, TrainConfig
 from cnmhe.logs import (
+    DEFAULT_LOG_BATCH,
     ESTIMATOR_RATE_HZ,
     bank_estimator_from_folder,
     baseline_estimators,
@@ -259,7 +260,7 @@ def _mN(v) -> str:
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
                           lr: float | None, holdout: int, loss: LossKind | None,
                           config=None, init: Path | None = None,
-                          batch: int | None = 1) -> None:
+                          batch: int | None = DEFAULT_LOG_BATCH) -> None:
     """`cnmhe train --logs DIR --context NAME [--init TUNED]` (`config`: validation settings
     and limits; `init`: a fixed model file to start at, checked against the logs' vehicle)."""
     ls = _load_set(folder, holdout, config=config)

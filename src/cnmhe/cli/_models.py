@@ -87,11 +87,12 @@ def train_command(
                                                    "fixed model file (`cnmhe tune --logs` "
                                                    "writes OUT/models/tuned.cnmhe) instead of "
                                                    "the hand-tuned one", show_default=False),
-    log_batch: int = typer.Option(1, "--log-batch", help="with --logs: training logs flown "
-                                                        "side by side, one Adam step per packet "
-                                                        "on their mean gradient (faster per "
-                                                        "episode, learns differently; default "
-                                                        "1: one log after another)"),
+    log_batch: int | None = typer.Option(None, "--log-batch", help="with --logs: training logs "
+                                                           "flown side by side, staggered, one "
+                                                           "Adam step per packet on their mean "
+                                                           "gradient (default: all of the "
+                                                           "context's; 1: one log after "
+                                                           "another)", show_default=False),
     lr: float = typer.Option(None, help="Adam learning rate (default: the paper's 1e-4 for the "
                                         "window losses and logs; 0.05 for a fixed theta and "
                                         "0.01 for a network with the closed-loop loss)",
@@ -120,7 +121,7 @@ def train_command(
                              "starts at a fixed theta of its own: --start fixed)")
         if init is not None:
             check_init_file(init)
-        if log_batch < 1:
+        if log_batch is not None and log_batch < 1:
             raise ValueError(f"--log-batch {log_batch}: give a number of logs >= 1 (1: one "
                              "log after another)")
     except ValueError as exc:

@@ -46,6 +46,7 @@ from cnmhe.logs._replay_logs import (
 )
 from cnmhe.logs._start import check_init_file, hand_start, tuned_start
 from cnmhe.logs._train import (
+    DEFAULT_LOG_BATCH,
     LogFlight,
     LogTraining,
     check_log_folder,
@@ -63,7 +64,8 @@ __all__ = [
     "LOWPASS_CANDIDATES_HZ", "ReplayResult", "choose_cutoff", "force_unit", "lowpass_name",
     "pooled", "reference_estimators", "squared_errors", "fit_theta", "pooled_by_context",
     "save_tuned", "theta_of", "fit_drag", "recogniser_drag",
-    "ESTIMATOR_RATE_HZ", "LogBankResult", "LogFlight", "LogSet", "LogSource", "LogTraining",
+    "DEFAULT_LOG_BATCH", "ESTIMATOR_RATE_HZ", "LogBankResult", "LogFlight", "LogSet",
+    "LogSource", "LogTraining",
     "PacketRecorder", "PreparedLog", "ReplayWarning",
     "bank_estimator_from_folder", "baseline_estimators", "check_log_folder", "common_vehicle",
     "default_log_config", "example_log_paths", "force_rmse", "load_log_set", "log_context_space",

@@ -44,14 +44,19 @@ from cnmhe.logs._estimators import baseline_estimators, model_estimator, replay_
 from cnmhe.logs._logset import LogSet, log_context_space, rmse_by_context
 from cnmhe.logs._replay import ESTIMATOR_RATE_HZ
 from cnmhe.logs._start import tuned_start
-from cnmhe.logs._train import log_train_config, train_from_logs, training_flights
+from cnmhe.logs._train import (
+    DEFAULT_LOG_BATCH,
+    log_train_config,
+    train_from_logs,
+    training_flights,
+)
 from cnmhe.report import plot_training_curve
 
 Progress = Callable[[str, int, int], None]
 
 
 def _train(ls: LogSet, context: str, cfg: TrainConfig, progress: Progress | None,
-           init: str | Path | None = None, batch: int | None = 1) -> TrainResult:
+           init: str | Path | None = None, batch: int | None = DEFAULT_LOG_BATCH) -> TrainResult:
     idx = ls.train[context]
     flights = training_flights([ls.preps[i] for i in idx], [ls.names[i] for i in idx])
     return train_from_logs(flights, context, cfg, vehicle=ls.vehicle, progress=progress,
@@ -67,12 +72,12 @@ def _save_model(root: Path, context: str, result: TrainResult, ls: LogSet) -> Pa
 
 def train_on_logs(ls: LogSet, context: str, out: str | Path, cfg: TrainConfig, *,
                   progress: Progress | None = None, init: str | Path | None = None,
-                  batch: int | None = 1) -> dict:
+                  batch: int | None = DEFAULT_LOG_BATCH) -> dict:
     """Train `context`'s model from its logs; write OUT/models/<context>.cnmhe, its curve and
     OUT/models/<context>.logs.json (force RMSE per context on the validation logs: the
     disturbance EKF, the hand-tuned MHE and the trained NeuroMHE). `init`: a fixed model file
     (`cnmhe tune`) to start at instead of the hand-tuned theta; `batch`: logs flown side by
-    side (default 1: one after another; None: all; `train_from_logs`)."""
+    side (default None: all; 1: one after another; `train_from_logs`)."""
     if context not in ls.contexts:
         raise ValueError(f"--context {context!r}: no log has this label; the logs hold "
                          f"{ls.contexts}")

@@ -4,9 +4,10 @@ A log gives the packets the estimator sees and a reference force (a measured res
 one derived from IMU acceleration, thrust and mass), but no torque truth and no closed loop:
 `LogTraining` is the logs' source of the one trainer (`cnmhe.learning.train`): a sample is one
 open-loop pass of the learning NeuroMHE (one Adam step per packet with the analytic MHE gradient)
-over one training log, with the force loss (d_f against the reference force; torque rows
-weighted 0). An episode is one pass over the context's training logs, in order; the episode
-loop, the stop, checkpoints and the model file are the trainer's, as in simulated training.
+over the context's training logs side by side (by default; `_batch.py`), or over one log (batch
+1), with the force loss (d_f against the reference force; torque rows weighted 0). An episode
+is one pass over the context's training logs; the episode loop, the stop, checkpoints and the
+model file are the trainer's, as in simulated training.
 
 On logs "supervised" means the force against the log's reference force, since logs carry no
 torque truth: the CLI's default loss and "force" train alike. "paper" and "blend" compare with
@@ -52,6 +53,11 @@ from cnmhe.logs._replay import (
 from cnmhe.logs._start import hand_start, tuned_start
 
 TRAIN_CHUNK = 100  # frames (2 s): a log is flown every episode, so padding costs every time
+# All of a context's training logs side by side, staggered (`_batch.py`). On 20 held-out 60 s
+# logs the model of 18 logs flown so (20 episodes, 1 min 53 s) had 2.67 / 6.17 mN on
+# headwind_low / updraft_high, the model of one log after another (7 min 28 s) 3.62 / 10.5
+# (docs/flight_logs.md); 1 flies them one after another.
+DEFAULT_LOG_BATCH: int | None = None
 
 
 def log_loss(loss: LossConfig) -> ForceLoss:
@@ -156,16 +162,17 @@ class LogTraining:
         start: where the networks start (`hand_start`, `tuned_start`), recorded in the model
             file under training.start.
         batch: logs flown side by side per sample (`_batch.py`: one Adam step per packet on
-            the mean gradient of the batch's logs); 1 (default): one log after another, one
-            sample per log; None: all of them, one sample per episode. Side by side is faster
-            per episode but learns differently (docs/flight_logs.md has the measurements).
+            the mean gradient of the batch's logs, the logs staggered); None (default,
+            DEFAULT_LOG_BATCH): all of them, one sample per episode; 1: one log after another,
+            one sample per log (docs/flight_logs.md has the measurements).
     """
 
     no_update_hint = ("check that the logs' reference force is finite where their packets are "
                       "valid")
 
     def __init__(self, flights: Sequence[LogFlight], context: str, cfg: TrainConfig,
-                 vehicle: VehicleParams, start: dict | None = None, batch: int | None = 1):
+                 vehicle: VehicleParams, start: dict | None = None,
+                 batch: int | None = DEFAULT_LOG_BATCH):
         self.flights = list(flights)
         self.start = start
         if not self.flights:
@@ -213,7 +220,8 @@ def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig
                     *, vehicle: VehicleParams, checkpoint_dir: str | Path | None = None,
                     resume: bool = False,
                     progress: Callable[[str, int, int], None] | None = None,
-                    init: str | Path | None = None, batch: int | None = 1) -> TrainResult:
+                    init: str | Path | None = None, batch: int | None = DEFAULT_LOG_BATCH
+                    ) -> TrainResult:
     """Train one model on the logs of one context.
 
     Args:
@@ -230,8 +238,8 @@ def train_from_logs(flights: Sequence[LogFlight], context: str, cfg: TrainConfig
         init: a fixed model file (`cnmhe tune`) whose theta the network (or the fixed theta)
             starts at, instead of the hand-tuned one (`tuned_start` checks it: kind, horizon,
             vehicle). Either start is recorded in the model file under training.start.
-        batch: logs flown side by side (`LogTraining`; default 1: one after another; None:
-            all).
+        batch: logs flown side by side (`LogTraining`; default None: all; 1: one after
+            another).
     Returns:
         TrainResult (net, curve with mean_loss / mean_grad_norm / updates per episode,
         converged, wall_s, meta for the model file).
