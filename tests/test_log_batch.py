@@ -148,3 +148,18 @@ def test_cli_refuses_a_log_batch_below_one(tmp_path):
                                  "--log-batch", "0", "--out", str(tmp_path / "o")])
     assert r.exit_code == 2 and "--log-batch 0: give a number of logs >= 1" in r.output
     assert not (tmp_path / "o").exists()
+
+
+def test_features_reach_training_from_logs_and_default_to_the_papers(tmp_path, monkeypatch):
+    from cnmhe.cli import _models
+    from cnmhe.cli._logs import _log_config
+
+    assert _log_config(1, "weightnet", None, None).features == "paper"
+    assert _log_config(1, "weightnet", None, None, "heading_free").features == "heading_free"
+    seen = []
+    monkeypatch.setattr(_models, "train_from_log_folder", lambda *a, **kw: seen.append(kw))
+    for extra in ([], ["--features", "heading_free"]):
+        r = CliRunner().invoke(app, ["train", "--logs", str(tmp_path), "--context", "x",
+                                     "--out", str(tmp_path / "o"), *extra])
+        assert r.exit_code == 0, r.output
+    assert [kw["features"] for kw in seen] == [None, "heading_free"]

@@ -241,13 +241,17 @@ def _load_set(folder: Path, holdout: int, contexts: str | None = None, config=No
     return ls
 
 
-def _log_config(episodes: int, net: str, lr: float | None, loss: LossKind | None
-                ) -> TrainConfig:
+def _log_config(episodes: int, net: str, lr: float | None, loss: LossKind | None,
+                features: str | None = None) -> TrainConfig:
+    """The TrainConfig of `train --logs` / `select --logs`; `features` None: the logs' default
+    (the paper's inputs; heading_free was not better on 20 held-out logs, docs/flight_logs.md)."""
     loss = loss or "force"  # the logs' default: they cannot close a loop
     lr = 1e-4 if lr is None else lr
 
     try:
         cfg = default_log_config(episodes, net, lr)
+        if features is not None:
+            cfg = replace(cfg, features=features)
         return log_train_config(replace(cfg, loss=LossConfig(kind=loss)))
     except ValueError as exc:
         _fail(str(exc))
@@ -260,11 +264,12 @@ def _mN(v) -> str:
 def train_from_log_folder(folder: Path, context: str, out: Path, *, episodes: int, net: str,
                           lr: float | None, holdout: int, loss: LossKind | None,
                           config=None, init: Path | None = None,
-                          batch: int | None = DEFAULT_LOG_BATCH) -> None:
+                          batch: int | None = DEFAULT_LOG_BATCH,
+                          features: str | None = None) -> None:
     """`cnmhe train --logs DIR --context NAME [--init TUNED]` (`config`: validation settings
     and limits; `init`: a fixed model file to start at, checked against the logs' vehicle)."""
     ls = _load_set(folder, holdout, config=config)
-    cfg = _log_config(episodes, net, lr, loss)
+    cfg = _log_config(episodes, net, lr, loss, features)
     if context not in ls.contexts:
         _fail(f"--context {context!r}: no log in {folder} has this label; the logs hold "
               f"{ls.contexts}")

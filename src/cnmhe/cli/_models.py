@@ -97,9 +97,10 @@ def train_command(
                                         "window losses and logs; 0.05 for a fixed theta and "
                                         "0.01 for a network with the closed-loop loss)",
                              show_default=False),
-    features: Features = typer.Option(Features.heading_free, help="a weightnet's inputs: "
-                                      "heading_free (speeds, |omega|, force estimate, "
-                                      "innovation) or paper (measured v_w, omega_b)"),
+    features: Features | None = typer.Option(None, help="a weightnet's inputs: heading_free "
+                                             "(speeds, |omega|, force estimate, innovation; "
+                                             "the default) or paper (measured v_w, omega_b; "
+                                             "the default with --logs)", show_default=False),
     start: Start = typer.Option(Start.fixed, help="closed loop: a weightnet starts at a fixed "
                                                    "theta trained first (fixed) or at the "
                                                    "hand-tuned one (hand)"),
@@ -131,12 +132,14 @@ def train_command(
             train_from_log_folder(logs, context, out, episodes=episodes, net=net.value, lr=lr,
                                   holdout=holdout, loss=None if loss is None else loss.value,
                                   config=log_limits(max_log_rows, max_log_mb), init=init,
-                                  batch=log_batch)
+                                  batch=log_batch,
+                                  features=None if features is None else features.value)
         return
     try:
         lab_ = read_lab(lab)
         names = list(CONTEXT_NAMES) if context == "all" else [lab_.context_by_name(context).name]
-        cfg = _train_config(loss, episodes, samples, net, lr, features, start, windows)
+        cfg = _train_config(loss, episodes, samples, net, lr,
+                            features or Features.heading_free, start, windows)
     except ValueError as exc:
         _fail(str(exc))
     total = cfg.max_episodes * cfg.samples

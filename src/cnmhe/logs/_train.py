@@ -270,8 +270,9 @@ def default_log_config(episodes: int = 20, net: str = "weightnet", lr: float = 1
                        ) -> TrainConfig:
     """The training configuration `cnmhe train --logs` uses by default (the paper's Adam rate;
     on the example logs 1e-3 made the episode loss jump up and down, 1e-4 lowers it steadily)."""
-    # The paper's six inputs: the log results were measured with them (the heading-free set of
-    # the simulator's closed-loop training has not been tried on logs).
+    # The paper's six inputs: the log results were measured with them. The heading-free set of
+    # the simulator's closed-loop training (`train --logs --features heading_free`) was not
+    # better: 2.79 / 6.24 mN against 2.67 / 6.17 on 20 held-out logs (docs/flight_logs.md).
     return TrainConfig(max_episodes=episodes, net=net, lr=lr, loss=LossConfig(kind="force"),
                        features="paper")
 
