@@ -150,6 +150,16 @@ def test_cli_refuses_a_log_batch_below_one(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--resume"], "--resume: training from logs keeps no checkpoints"),
+    (["--windows", "3"], "--windows 3: the 2 s windows are the closed loop's")])
+def test_cli_refuses_closed_loop_options_with_logs(tmp_path, extra, message):
+    r = CliRunner().invoke(app, ["train", "--logs", str(tmp_path), "--context", "x",
+                                 "--out", str(tmp_path / "o"), *extra])
+    assert r.exit_code == 2 and message in r.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_features_reach_training_from_logs_and_default_to_the_papers(tmp_path, monkeypatch):
     from cnmhe.cli import _models
     from cnmhe.cli._logs import _log_config

@@ -122,6 +122,13 @@ def train_command(
                              "starts at a fixed theta of its own: --start fixed)")
         if init is not None:
             check_init_file(init)
+        if logs is not None and resume:
+            raise ValueError("--resume: training from logs keeps no checkpoints, each run "
+                             "starts afresh (about 2 minutes for 18 logs of 60 s); leave out "
+                             "--resume")
+        if logs is not None and windows is not None:
+            raise ValueError(f"--windows {windows}: the 2 s windows are the closed loop's; "
+                             "training from logs flies whole logs; leave out --windows")
         if log_batch is not None and log_batch < 1:
             raise ValueError(f"--log-batch {log_batch}: give a number of logs >= 1 (1: one "
                              "log after another)")
