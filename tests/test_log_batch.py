@@ -152,7 +152,8 @@ def test_cli_refuses_a_log_batch_below_one(tmp_path):
 
 @pytest.mark.parametrize(("extra", "message"), [
     (["--resume"], "--resume: training from logs keeps no checkpoints"),
-    (["--windows", "3"], "--windows 3: the 2 s windows are the closed loop's")])
+    (["--windows", "3"], "--windows 3: the 2 s windows are the closed loop's"),
+    (["--lab", "paper_direct"], "--lab paper_direct: a lab is the simulator's world")])
 def test_cli_refuses_closed_loop_options_with_logs(tmp_path, extra, message):
     r = CliRunner().invoke(app, ["train", "--logs", str(tmp_path), "--context", "x",
                                  "--out", str(tmp_path / "o"), *extra])

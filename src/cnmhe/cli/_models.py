@@ -126,6 +126,9 @@ def train_command(
             raise ValueError("--resume: training from logs keeps no checkpoints, each run "
                              "starts afresh (about 2 minutes for 18 logs of 60 s); leave out "
                              "--resume")
+        if logs is not None and lab is not None:
+            raise ValueError(f"--lab {lab}: a lab is the simulator's world; training from "
+                             "logs learns from the logged flights; leave out --lab")
         if logs is not None and windows is not None:
             raise ValueError(f"--windows {windows}: the 2 s windows are the closed loop's; "
                              "training from logs flies whole logs; leave out --windows")
