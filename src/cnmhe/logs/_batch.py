@@ -171,11 +171,9 @@ def stack_flights(flights: Sequence, chunk: int, n_devices: int | None = None,
              np.zeros(L // chunk, bool))
     items += [blank] * (-len(items) % n_devices)
     stacked = jax.tree.map(lambda *a: np.stack([np.asarray(x) for x in a]), *items)
-    meas, info, restart = stacked
-    return [shard_batch((jax.tree.map(lambda x, a=a: x[:, a * chunk:(a + 1) * chunk], meas),
-                         jax.tree.map(lambda x, a=a: x[:, a * chunk:(a + 1) * chunk], info),
-                         restart[:, a]))
-            for a in range(L // chunk)]
+    packets, restart = stacked[:2], stacked[2]
+    cut = lambda a: jax.tree.map(lambda x: x[:, a * chunk:(a + 1) * chunk], packets)
+    return [shard_batch((*cut(a), restart[:, a])) for a in range(L // chunk)]
 
 
 def fly_batch(est: LearningNeuroMHE, chunks: Sequence) -> BatchState:
