@@ -1,7 +1,9 @@
-"""Closed-loop flight throughput: drone-steps per second (500 Hz plant ticks) for one flight and
-for a batch, the wall time of one 20 s figure-8 after compilation, and the compile time.
+"""Closed-loop throughput: drone-steps per second (500 Hz plant ticks) for one flight and
+for a batch, the wall time of one 20 s figure-8 after compilation, and the compile time, with
+the vehicle's side in float64 and in float32 (LoopConfig.precision), side by side.
 
-    python benchmarks/bench_flight.py [--batch 1024] [--path direct|camera] [--json PATH]
+    python benchmarks/bench_flight.py [--batch 1024] [--path direct|camera]
+                                      [--precision float64 float32] [--json PATH]
 
 --path picks the loop's sensing and control path (docs/sensing.md): "direct" (default) or
 "camera", the paper's overhead camera, Flow deck and position setpoints.
@@ -21,6 +23,7 @@ import cnmhe
 from cnmhe.experiments import base_method
 from cnmhe.sim import (
     LOOP_PATHS,
+    PRECISIONS,
     LoopConfig,
     environment_scenario,
     sim_key,
@@ -31,12 +34,42 @@ from cnmhe.sim import (
 
 cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
+T = 1000  # frames of the single flight: 20 s at 50 Hz
+_REF = ("ref_p", "ref_v", "ref_a", "ref_j", "ref_yaw", "ref_yaw_rate")
+
 
 def _timed(fn):
     t0 = time.perf_counter()
     out = fn()
     jax.block_until_ready(out)
     return out, time.perf_counter() - t0
+
+
+def measure(precision: str, path: str, batch: int, frames: int, repeats: int) -> dict:
+    """The figures of one precision: single flight, batch, compile times."""
+    m = base_method()
+    cfg = LoopConfig.default(path=path, precision=precision)  # type: ignore[arg-type]
+    sc = environment_scenario(3, "figure8")
+    sc20 = sc._replace(**{f: getattr(sc, f)[:T] for f in _REF})
+    ticks = cfg.ticks_per_frame
+
+    _, compile_s = _timed(lambda: simulate(cfg, m.estimator, sc20, sim_key(0), chunk_frames=250))
+    single = [_timed(lambda r=r: simulate(cfg, m.estimator, sc20, sim_key(r),
+                                          chunk_frames=250))[1] for r in range(repeats)]
+    single_s = float(np.median(single))
+
+    scb = stack_scenarios([sc20] * batch)
+    scb = scb._replace(**{f: getattr(scb, f)[:, :frames] for f in _REF})
+    keys = sim_keys(np.arange(batch))
+
+    def fly_batch():
+        return simulate(cfg, m.estimator, scb, keys, batched=True, chunk_frames=frames)
+
+    _, batch_compile_s = _timed(fly_batch)
+    batch_s = float(np.median([_timed(fly_batch)[1] for _ in range(repeats)]))
+    return {"single_flight_s": single_s, "single_drone_steps_per_s": T * ticks / single_s,
+            "batch_drone_steps_per_s": batch * frames * ticks / batch_s,
+            "compile_s": compile_s, "batch_compile_s": batch_compile_s}
 
 
 def main(argv=None) -> dict:
@@ -46,58 +79,24 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--path", choices=LOOP_PATHS, default="direct",
                     help="sensing and control path of the loop")
+    ap.add_argument("--precision", nargs="+", choices=PRECISIONS, default=list(PRECISIONS),
+                    help="float type(s) of the vehicle's side of the loop (default both)")
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args(argv)
 
-    m = base_method()
-    cfg = LoopConfig.default(path=args.path)
-    sc = environment_scenario(3, "figure8")
-    T = 1000  # 20 s at 50 Hz
-    sc20 = sc._replace(**{f: getattr(sc, f)[:T] for f in
-                          ("ref_p", "ref_v", "ref_a", "ref_j", "ref_yaw", "ref_yaw_rate")})
-    ticks = cfg.ticks_per_frame
-    key = sim_key(0)
-
-    _, compile_s = _timed(lambda: simulate(cfg, m.estimator, sc20, key, chunk_frames=250))
-    single = []
-    for r in range(args.repeats):
-        _, dt = _timed(lambda r=r: simulate(cfg, m.estimator, sc20, sim_key(r),
-                                            chunk_frames=250))
-        single.append(dt)
-    single_s = float(np.median(single))
-
-    B, F = args.batch, args.batch_frames
-    scb = stack_scenarios([sc20] * B)
-    scb = scb._replace(**{f: getattr(scb, f)[:, :F] for f in
-                          ("ref_p", "ref_v", "ref_a", "ref_j", "ref_yaw", "ref_yaw_rate")})
-    keys = sim_keys(np.arange(B))
-    _, batch_compile_s = _timed(lambda: simulate(cfg, m.estimator, scb, keys, batched=True,
-                                                 chunk_frames=F))
-    batch = []
-    for _ in range(args.repeats):
-        _, dt = _timed(lambda: simulate(cfg, m.estimator, scb, keys, batched=True,
-                                        chunk_frames=F))
-        batch.append(dt)
-    batch_s = float(np.median(batch))
-
-    res = {
-        "single_flight_s": single_s,
-        "single_drone_steps_per_s": T * ticks / single_s,
-        "path": args.path,
-        "batch_size": B,
-        "batch_drone_steps_per_s": B * F * ticks / batch_s,
-        "compile_s": compile_s,
-        "batch_compile_s": batch_compile_s,
-        "machine": f"{platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform}",
-        "jax": jax.__version__,
-        "cnmhe": cnmhe.__version__,
-    }
-    print(f"{'figure (path ' + args.path + ')':38s} {'value':>14s}")
-    print(f"{'one 20 s figure-8 after compile [s]':38s} {single_s:14.3f}")
-    print(f"{'single flight drone-steps/s':38s} {res['single_drone_steps_per_s']:14,.0f}")
-    print(f"{'batch of ' + str(B) + ' drone-steps/s':38s} {res['batch_drone_steps_per_s']:14,.0f}")
-    print(f"{'compile, single (incl. first run) [s]':38s} {compile_s:14.2f}")
-    print(f"{'compile, batch (incl. first run) [s]':38s} {batch_compile_s:14.2f}")
+    figs = {p: measure(p, args.path, args.batch, args.batch_frames, args.repeats)
+            for p in args.precision}
+    res = {"path": args.path, "batch_size": args.batch, **figs,
+           "machine": f"{platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform}",
+           "jax": jax.__version__, "cnmhe": cnmhe.__version__}
+    rows = [("one 20 s figure-8 after compile [s]", "single_flight_s", "{:14.3f}"),
+            ("single flight drone-steps/s", "single_drone_steps_per_s", "{:14,.0f}"),
+            (f"batch of {args.batch} drone-steps/s", "batch_drone_steps_per_s", "{:14,.0f}"),
+            ("compile, single (incl. first run) [s]", "compile_s", "{:14.2f}"),
+            ("compile, batch (incl. first run) [s]", "batch_compile_s", "{:14.2f}")]
+    print(f"{'figure (path ' + args.path + ')':38s}" + "".join(f"{p:>14s}" for p in figs))
+    for label, key, fmt in rows:
+        print(f"{label:38s}" + "".join(fmt.format(f[key]) for f in figs.values()))
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(res, fh, indent=2)

@@ -118,8 +118,8 @@ def lee_control(
         M_b: (3,) body moment, N m.
     """
     m, J = params.mass, params.J
-    e3 = jnp.array([0.0, 0.0, 1.0])
     R = quat_to_rot(nav.q_wb)
+    e3 = jnp.array([0.0, 0.0, 1.0], R.dtype)
     W = nav.omega_b
     b3 = R[:, 2]
 
@@ -130,7 +130,7 @@ def lee_control(
 
     f_min = FREE_FALL_FRACTION * m * GRAVITY
     R_c, W_c = commanded_rotation_and_rate(F_des, m * sp.j, sp.yaw, sp.yaw_rate, b3, f_min)
-    dW_c = jnp.zeros(3)  # needs the reference snap; see the module docstring
+    dW_c = jnp.zeros(3, R.dtype)  # needs the reference snap; see the module docstring
 
     e_R = attitude_error(R, R_c)
     RtRc = R.T @ R_c

@@ -108,22 +108,23 @@ class EKFState(NamedTuple):
 
 def ekf_init(cfg: EKFConfig, nav0: NavState) -> EKFState:
     """Start the filter at nav0 with the configured initial standard deviations."""
-    std = jnp.concatenate([jnp.full(3, cfg.p0_std), jnp.full(3, cfg.v0_std),
-                           jnp.full(3, cfg.theta0_std)])
-    return EKFState(jnp.asarray(nav0.p_w, float), jnp.asarray(nav0.v_w, float),
-                    quat_normalize(jnp.asarray(nav0.q_wb, float)),
-                    jnp.asarray(nav0.omega_b, float), jnp.diag(std * std))
+    dtype = jnp.result_type(nav0.p_w)  # the vehicle's precision (float64 or float32)
+    std = jnp.concatenate([jnp.full(3, cfg.p0_std, dtype), jnp.full(3, cfg.v0_std, dtype),
+                           jnp.full(3, cfg.theta0_std, dtype)])
+    return EKFState(jnp.asarray(nav0.p_w, dtype), jnp.asarray(nav0.v_w, dtype),
+                    quat_normalize(jnp.asarray(nav0.q_wb, dtype)),
+                    jnp.asarray(nav0.omega_b, dtype), jnp.diag(std * std))
 
 
 def process_noise(cfg: EKFConfig, dt) -> Float[Array, "9 9"]:
     """Discrete process noise over dt: white acceleration on (p, v), a rate random walk on theta."""
     qa = cfg.accel_noise ** 2
-    Q = jnp.zeros((9, 9))
+    Q = jnp.zeros((9, 9), qa.dtype)
     Q = Q.at[0:3, 0:3].set(jnp.diag(qa * dt**3 / 3))
     Q = Q.at[0:3, 3:6].set(jnp.diag(qa * dt**2 / 2))
     Q = Q.at[3:6, 0:3].set(jnp.diag(qa * dt**2 / 2))
     Q = Q.at[3:6, 3:6].set(jnp.diag(qa * dt))
-    return Q.at[6:9, 6:9].set(jnp.eye(3) * cfg.gyro_noise**2 * dt)
+    return Q.at[6:9, 6:9].set(jnp.eye(3, dtype=qa.dtype) * cfg.gyro_noise**2 * dt)
 
 
 def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: Vec3,
@@ -133,14 +134,15 @@ def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: 
     The covariance is propagated over cov_dt (default dt) on the steps where cov_now is True.
     """
     R = quat_to_rot(state.q_wb)
-    a = f_cmd / params.mass * (R @ _E3) - GRAVITY * _E3
+    e3 = jnp.asarray(_E3, R.dtype)
+    a = f_cmd / params.mass * (R @ e3) - GRAVITY * e3
     p = state.p_w + state.v_w * dt + 0.5 * a * dt**2
     v = state.v_w + a * dt
     q = quat_normalize(quat_mul(state.q_wb, quat_exp(gyro_b * dt)))
 
     # d a / d dtheta: R exp(dtheta) e3 ~ R (e3 + dtheta x e3) = R e3 - R hat(e3) dtheta.
-    Ja = -f_cmd / params.mass * (R @ hat(jnp.asarray(_E3)))
-    I3, Z3 = jnp.eye(3), jnp.zeros((3, 3))
+    Ja = -f_cmd / params.mass * (R @ hat(e3))
+    I3, Z3 = jnp.eye(3, dtype=R.dtype), jnp.zeros((3, 3), R.dtype)
 
     def propagate(P):
         h = dt if cov_dt is None else cov_dt
@@ -156,7 +158,7 @@ def ekf_predict(cfg: EKFConfig, params: VehicleParams, state: EKFState, gyro_b: 
     P = jax.lax.cond(jnp.asarray(cov_now), propagate, lambda P: P, state.P)
 
     # First-order low-pass on the output rate; cutoff 0 means alpha = 1 (the raw gyro).
-    fc = jnp.asarray(cfg.gyro_cutoff_hz, float)
+    fc = jnp.asarray(cfg.gyro_cutoff_hz, R.dtype)
     on = fc > 0
     tau = 1.0 / (2 * jnp.pi * jnp.where(on, fc, 1.0))
     alpha = jnp.where(on, dt / (dt + tau), 1.0)
@@ -194,14 +196,14 @@ def _update_block(state: EKFState, r: Vec3, i0: int, std: float | Scalar, reset:
     """
     P = state.P
     HP = P[i0:i0 + 3, :]
-    S = HP[:, i0:i0 + 3] + jnp.eye(3) * std**2
+    S = HP[:, i0:i0 + 3] + jnp.eye(3, dtype=P.dtype) * std**2
     Kt = _chol3_solve(S, HP)  # K^T = S^-1 H P, by a solve
     dx = Kt.T @ r
     P_new = P - Kt.T @ HP
     dth = dx[6:9]
     q_new = quat_normalize(quat_mul(state.q_wb, quat_exp(dth)))
     if reset:
-        A = jnp.eye(3) - 0.5 * hat(dth)
+        A = jnp.eye(3, dtype=P.dtype) - 0.5 * hat(dth)
         P_new = P_new.at[6:9, :].set(A @ P_new[6:9, :])
         P_new = P_new.at[:, 6:9].set(P_new[:, 6:9] @ A.T)
     cand = EKFState(state.p_w + dx[0:3], state.v_w + dx[3:6], q_new, state.omega_b,

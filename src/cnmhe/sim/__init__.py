@@ -19,10 +19,13 @@ from cnmhe.sim._link import MAX_LATENCY_FRAMES, LinkConfig, LinkQueue, link_init
 from cnmhe.sim._loop_types import (
     DESIGN_LATENCY_S,
     LOOP_PATHS,
+    PRECISIONS,
     FlightRecord,
     LoopConfig,
     LoopPath,
+    Precision,
     Scenario,
+    cast_floats,
     latency_warning,
 )
 from cnmhe.sim._plant import (
@@ -54,7 +57,9 @@ from cnmhe.sim._sensors import (
     sensors_step,
 )
 from cnmhe.sim._simulate import (
+    BATCH_TILE,
     PRNG_IMPL,
+    batch_tiles,
     compiled_programs,
     sim_key,
     sim_keys,
@@ -64,6 +69,7 @@ from cnmhe.sim._simulate import (
 
 __all__ = [
     "CameraSettings", "DESIGN_LATENCY_S", "FRAME_DT", "FlightRecord", "LOOP_PATHS", "LinkConfig",
+    "PRECISIONS", "Precision", "cast_floats", "BATCH_TILE", "batch_tiles",
     "LinkQueue", "LoopCarry", "LoopConfig", "LoopPath", "MAX_LATENCY_FRAMES", "PRNG_IMPL",
     "PlantOutput", "PlantState", "Scenario", "SensorBuffer", "SensorConfig", "SensorReadings",
     "compiled_programs", "environment_scenario", "hover_state", "hub_positions_w", "init_carry",

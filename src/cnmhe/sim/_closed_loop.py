@@ -34,7 +34,7 @@ from cnmhe.estimation import (
     ekf_step,
 )
 from cnmhe.sim._link import LinkQueue, link_init, link_step
-from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
+from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario, cast_floats
 from cnmhe.sim._plant import PlantState, hover_state, hub_positions_w, plant_step
 from cnmhe.sim._sensors import SensorBuffer, sensors_init, sensors_step
 from cnmhe.world import gust_init, gust_step, mean_wind, wind_at, wind_label
@@ -80,7 +80,7 @@ def command(cfg: LoopConfig, sp: Setpoint, F_est_w, tau_est_b) -> Uplink:
     """
     if cfg.path == "direct":
         return Uplink(sp, F_est_w, tau_est_b)
-    zero3 = jnp.zeros(3)
+    zero3 = jnp.zeros(3, cfg.dtype)
     a = -F_est_w / cfg.params.mass if cfg.disturbance_aware else zero3
     held = Setpoint(sp.p, zero3, a, zero3, sp.yaw, jnp.zeros_like(sp.yaw_rate))
     return Uplink(held, zero3, zero3)
@@ -92,12 +92,13 @@ def onboard_reference(cfg: LoopConfig, up: Uplink, tau) -> tuple[Setpoint, jax.A
     (setpoint, F_dist_w, tau_dist_b). "direct" runs the setpoint forward by its derivatives and
     applies the wrench when disturbance-aware; "camera" holds the setpoint as it came (its
     feed-forward is in it) and applies no wrench."""
+    zero3 = jnp.zeros(3, cfg.dtype)
     if cfg.path == "camera":
-        return up.sp, jnp.zeros(3), jnp.zeros(3)
+        return up.sp, zero3, zero3
     sp = _extrapolate(up.sp, tau)
     if cfg.disturbance_aware:
         return sp, up.F_dist_w, up.tau_dist_b
-    return sp, jnp.zeros(3), jnp.zeros(3)
+    return sp, zero3, zero3
 
 
 def frame_context(sc: Scenario, p_w) -> jax.Array:
@@ -181,16 +182,17 @@ def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> Loop
     k_gust, k_run = jax.random.split(key)
     # Explicit dtypes, no weak types: a weakly typed leaf here comes back strongly typed from
     # the first chunk, and `simulate` compiled the chunk a second time for the second chunk.
-    zero = jnp.zeros((), dtype=float)
-    plant0 = hover_state(p, sc.p0)._replace(rotor_speed=jnp.full(4, p.omega_min, dtype=float))
+    dtype = cfg.dtype
+    zero = jnp.zeros((), dtype)
+    plant0 = hover_state(p, sc.p0, dtype)._replace(rotor_speed=jnp.full(4, p.omega_min, dtype))
     nav0 = NavState(plant0.p_w, plant0.v_w, plant0.q_wb, plant0.omega_b)
     on0 = OnboardState(plant0, sensors_init(cfg.sensors, plant0), ekf_init(cfg.ekf, nav0),
                    gust_init(sc.field, k_gust), zero, jnp.asarray(False))
-    zero3 = jnp.zeros(3)
+    zero3 = jnp.zeros(3, dtype)
     up0 = command(cfg, _setpoint(sc, 0), zero3, zero3)
     down0 = Downlink(nav0, zero, zero3)
     meas0 = DownlinkMeas(nav0.v_w, nav0.omega_b, nav0.q_wb, zero, zero3, jnp.asarray(False))
-    return LoopCarry(on0, estimator.init(meas0), link_init(cfg.uplink, up0),
+    return LoopCarry(on0, estimator.init(off_board(meas0)), link_init(cfg.uplink, up0),
                      link_init(cfg.downlink, down0), down0, zero3, zero3, k_run)
 
 
@@ -207,7 +209,9 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     context = frame_context(sc, on.plant.p_w)
     info = FrameInfo(k * cfg.frame_dt, down_in.nav.p_w, sp.p, sp.v, c.F_true, c.tau_true,
                      context)
-    est, F_est, tau_est = estimator.update(c.est, meas, info)
+    # the estimator runs off board, in float64 whatever the vehicle's precision
+    est, F_est, tau_est = estimator.update(c.est, off_board(meas), off_board(info))
+    F_est, tau_est = F_est.astype(cfg.dtype), tau_est.astype(cfg.dtype)
     tag = estimator.tag(est) if hasattr(estimator, "tag") else jnp.asarray(-1)
     qu, up_in, ok_up = link_step(cfg.uplink, c.uplink, command(cfg, sp, F_est, tau_est),
                                  jax.random.uniform(k_u))
@@ -221,6 +225,12 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
         context=context, crashed=on.crashed, uplink_ok=ok_up, downlink_ok=ok_down,
         est_tag=jnp.asarray(tag, jnp.int32), F_res_w=fo.F_res_w, tau_res_b=fo.tau_res_b)
     return LoopCarry(on_new, est, qu, qd, fo.down, fo.F_true_w, fo.tau_true_b, c.key), rec
+
+
+def off_board(tree):
+    """A packet as the off-board side computes with it: its floats in float64 (a no-op when
+    the vehicle's side is float64 too)."""
+    return cast_floats(tree, jnp.result_type(float))
 
 
 def frame_keys(key: jax.Array, k) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
@@ -250,8 +260,9 @@ def onboard_frame(cfg: LoopConfig, sc: Scenario, on: OnboardState, up_in: Uplink
     gust keys. `motors_on` False stops the motors (the vehicle falls, as a stopped Crazyflie).
     Returns the new on-board state and the frame's output (its downlink packet, truths)."""
     n_ticks = cfg.ticks_per_frame
-    ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)),
-             jax.random.normal(k_g, (n_ticks,) + on.gust.shape))
+    # drawn in float64 and then cast, so a seed's noise is the same in either precision
+    ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)).astype(cfg.dtype),
+             jax.random.normal(k_g, (n_ticks,) + on.gust.shape).astype(cfg.dtype))
     on_new, (F_a, tau_a, f_t, M_t, F_r, tau_r) = jax.lax.scan(
         lambda cc, x: _tick(cfg, sc, up_in, k, cc, x, motors_on), on, ticks)
     down = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))

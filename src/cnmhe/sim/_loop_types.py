@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Literal, NamedTuple
 
 import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from cnmhe._types import Array, Bool, Float, Int
@@ -25,6 +28,25 @@ from cnmhe.world import WindField
 #   feed-forward of a full-state setpoint, a = -F_hat / m (no torque: a setpoint cannot carry it).
 LoopPath = Literal["direct", "camera"]
 LOOP_PATHS: tuple[str, ...] = ("direct", "camera")
+
+# The float type of the vehicle's side of the loop (plant, sensors, EKF, Lee control, wind):
+# "float64", or "float32" as the Crazyflie's own single-precision FPU computes, and about 1.5
+# times the throughput of a large batch (benchmarks/bench_flight.py). The off-board estimator,
+# the radio's loss draws and the frame clock stay float64 either way (docs/precision.md).
+Precision = Literal["float64", "float32"]
+PRECISIONS: tuple[str, ...] = ("float64", "float32")
+
+
+def cast_floats(tree, dtype):
+    """`tree` with every floating array leaf cast to `dtype` (other leaves as they are).
+
+    A tree map rebuilds modules without running their converters, which would cast back."""
+    def cast(x):
+        if isinstance(x, jax.Array | np.ndarray) and jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.asarray(x, dtype=dtype)
+        return x
+
+    return jax.tree.map(cast, tree)
 
 
 class LoopConfig(eqx.Module):
@@ -48,6 +70,8 @@ class LoopConfig(eqx.Module):
         crash_tilt_deg: tilt beyond which a flight counts as flipped.
         ekf_cov_period: ticks between EKF covariance propagations (5: 100 Hz, as the Crazyflie
             firmware's estimator; the EKF's state itself is propagated every tick).
+        precision: "float64" or "float32", the float type of the vehicle's side (see
+            PRECISIONS above); `simulate` casts the scenario and the on-board configs to it.
     """
 
     params: VehicleParams
@@ -64,10 +88,14 @@ class LoopConfig(eqx.Module):
     crash_tilt_deg: float = eqx.field(static=True, default=90.0)
     ekf_cov_period: int = eqx.field(static=True, default=5)
     path: LoopPath = eqx.field(static=True, default="direct")
+    precision: Precision = eqx.field(static=True, default="float64")
 
     def __check_init__(self):
         if self.path not in LOOP_PATHS:
             raise ValueError(f"LoopConfig.path = {self.path!r}; use one of {list(LOOP_PATHS)}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"LoopConfig.precision = {self.precision!r}; use one of "
+                             f"{list(PRECISIONS)}")
         if not (np.isfinite(self.dt) and 0 < self.dt <= 0.01):
             raise ValueError(f"LoopConfig.dt = {self.dt} s; use a plant step in (0, 0.01] s")
         if int(self.ticks_per_frame) < 1:
@@ -79,12 +107,28 @@ class LoopConfig(eqx.Module):
     def frame_dt(self) -> float:
         return self.dt * self.ticks_per_frame
 
+    @property
+    def dtype(self) -> np.dtype:
+        """The float type of the vehicle's side of the loop."""
+        return np.dtype(self.precision)
+
+    def with_precision(self, precision: Precision) -> LoopConfig:
+        """This configuration with the vehicle's side in `precision`: its vehicle, rotor
+        geometry, gains, sensors and EKF cast to that float type. The radio links keep their
+        float64 loss probabilities, so a seed loses the same packets in either precision."""
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision = {precision!r}; use one of {list(PRECISIONS)}")
+        cfg = dataclasses.replace(self, precision=precision)
+        parts = cast_floats((cfg.params, cfg.geom, cfg.gains, cfg.sensors, cfg.ekf),
+                            cfg.dtype)
+        return eqx.tree_at(lambda c: (c.params, c.geom, c.gains, c.sensors, c.ekf), cfg, parts)
+
     @classmethod
     def default(cls, params: VehicleParams | None = None, *, disturbance_aware: bool = False,
                 uplink_latency_s: float = 0.02, downlink_latency_s: float = 0.02,
                 loss_prob: float = 0.0, sensors: SensorConfig | None = None,
                 path: LoopPath = "direct", camera: CameraSettings | None = None,
-                ekf: EKFConfig | None = None) -> LoopConfig:
+                ekf: EKFConfig | None = None, precision: Precision = "float64") -> LoopConfig:
         """The Crazyflie set-up: 500 Hz on board, 50 Hz off board, one-frame radio latency.
 
         Args:
@@ -96,6 +140,7 @@ class LoopConfig(eqx.Module):
             camera: the camera path's sensing figures (default `CameraSettings()`); only with
                 path "camera", where it sets the sensors and the EKF's measurement noises.
             sensors, ekf: explicit sensor suite and EKF (override what `camera` would set).
+            precision: the vehicle's side in "float64" (default) or "float32".
         """
         if path not in LOOP_PATHS:
             raise ValueError(f"LoopConfig.default: path = {path!r}; use one of "
@@ -109,13 +154,14 @@ class LoopConfig(eqx.Module):
             camera = camera or CameraSettings()
             sensors = sensors or camera.sensor_config(dt)
             ekf = ekf or camera.ekf_config()
-        return cls(
+        cfg = cls(
             params=params, geom=RotorGeometry.from_params(params),
             gains=LeeGains.from_params(params), sensors=sensors or SensorConfig(),
             ekf=ekf or EKFConfig(), uplink=LinkConfig.from_seconds(uplink_latency_s, loss_prob),
             downlink=LinkConfig.from_seconds(downlink_latency_s, loss_prob),
             disturbance_aware=disturbance_aware, path=path,
         )
+        return cfg if precision == "float64" else cfg.with_precision(precision)
 
 
 # The latency, each way, up to which the loop flies as designed. The learned estimators are

@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import DTypeLike
 
 from cnmhe._types import Array, Float
 from cnmhe.dynamics import (
@@ -96,21 +97,23 @@ class PlantOutput(NamedTuple):
     thrusts: Float[Array, "4"]
 
 
-def hover_state(params: VehicleParams, p_w=(0.0, 0.0, 0.0)) -> PlantState:
+def hover_state(params: VehicleParams, p_w=(0.0, 0.0, 0.0), dtype: DTypeLike = float
+                ) -> PlantState:
     """Vehicle at rest, level, yaw 0, with every rotor at the speed whose thrust is m g / 4.
 
     Args:
         params: the vehicle.
         p_w: (3,) position, m; the default is on the landing pad at the origin.
+        dtype: the state's float type (the default float, or float32: LoopConfig.precision).
     """
     omega_hover = (params.hover_thrust / (4.0 * params.k_thrust)) ** 0.5
     # Explicit float dtypes (not weak types), so the state can be a lax.scan carry as it is.
     return PlantState(
-        p_w=jnp.broadcast_to(jnp.asarray(p_w, dtype=float), (3,)),
-        v_w=jnp.zeros(3, dtype=float),
-        q_wb=jnp.array([1.0, 0.0, 0.0, 0.0], dtype=float),
-        omega_b=jnp.zeros(3, dtype=float),
-        rotor_speed=jnp.full(4, omega_hover, dtype=float),
+        p_w=jnp.broadcast_to(jnp.asarray(p_w, dtype=dtype), (3,)),
+        v_w=jnp.zeros(3, dtype=dtype),
+        q_wb=jnp.array([1.0, 0.0, 0.0, 0.0], dtype=dtype),
+        omega_b=jnp.zeros(3, dtype=dtype),
+        rotor_speed=jnp.full(4, omega_hover, dtype=dtype),
     )
 
 
@@ -136,11 +139,12 @@ def _derivative_and_output(
     omega_cmd already clipped; `start` warm-starts the inflow solve (a later RK4 stage)."""
     R_wb = quat_to_rot(state.q_wb)
     Omega = state.rotor_speed
+    e3 = jnp.array([0.0, 0.0, 1.0], Omega.dtype)
     thrusts = params.k_thrust * Omega**2
     # Row-vector form: (v - wind_i)^T R == (R^T (v - wind_i))^T, for all hubs at once.
     v_air_b = (state.v_w - wind_hubs_w) @ R_wb + jnp.cross(state.omega_b, geom.hubs_b)
     F_drag_b = params.drag * Omega[:, None] * v_air_b  # (4, 3)
-    F_thrust_b = thrusts[:, None] * jnp.array([0.0, 0.0, 1.0])  # (4, 3)
+    F_thrust_b = thrusts[:, None] * e3  # (4, 3)
 
     F_aero_b = F_drag_b.sum(0)
     tau_aero_b = jnp.cross(geom.hubs_b, F_drag_b).sum(0)
@@ -150,20 +154,19 @@ def _derivative_and_output(
             dT, _, sol = thrust_change(params, Omega, v_air_b)
         else:
             dT, _, sol = thrust_change(params, Omega, v_air_b, start, N_WARM)
-        e3 = jnp.array([0.0, 0.0, 1.0])
         F_aero_b = F_aero_b + dT.sum() * e3
         tau_aero_b = (tau_aero_b + jnp.cross(geom.hubs_b, dT[:, None] * e3).sum(0)
                       + e3 * (-params.c_tau * jnp.sum(geom.spins * dT))
                       + flapping_moment(params, Omega, v_air_b).sum(0))
     M_thrust_b = jnp.cross(geom.hubs_b, F_thrust_b).sum(0)
-    M_yaw_b = jnp.array([0.0, 0.0, 1.0]) * (-params.c_tau * jnp.sum(geom.spins * thrusts))
+    M_yaw_b = e3 * (-params.c_tau * jnp.sum(geom.spins * thrusts))
 
     F_body_w = R_wb @ (F_thrust_b.sum(0) + F_aero_b)
-    dv = F_body_w / params.mass - jnp.array([0.0, 0.0, GRAVITY])
+    dv = F_body_w / params.mass - GRAVITY * e3
     J_omega = params.inertia * state.omega_b
     M_b = M_thrust_b + M_yaw_b + tau_aero_b - jnp.cross(state.omega_b, J_omega)
     domega = M_b / params.inertia  # body axes are principal: J is diagonal
-    dq = 0.5 * quat_mul(state.q_wb, jnp.concatenate([jnp.zeros(1), state.omega_b]))
+    dq = 0.5 * quat_mul(state.q_wb, jnp.concatenate([jnp.zeros(1, Omega.dtype), state.omega_b]))
     dOmega = (omega_cmd_clipped - Omega) / params.tau_motor
 
     deriv = PlantState(p_w=state.v_w, v_w=dv, q_wb=dq, omega_b=domega, rotor_speed=dOmega)

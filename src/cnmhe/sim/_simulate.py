@@ -9,6 +9,7 @@ frames done after each chunk.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Literal, overload
 
@@ -17,9 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cnmhe.runtime import shard_batch
+from cnmhe.runtime import batch_devices, shard_batch
 from cnmhe.sim._closed_loop import LoopCarry, init_carry, run_frames
-from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario
+from cnmhe.sim._loop_types import FlightRecord, LoopConfig, Scenario, cast_floats
 
 # The simulator's keys are threefry keys, JAX's default: a flight's noise then depends on its
 # seed alone. "rbg" keys (XLA's RngBitGenerator) were faster, but under vmap JAX draws the whole
@@ -121,6 +122,8 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
             thirteen contexts trained at once).
         return_carry: also return the final LoopCarry (the estimator's final state is in
             carry.est: a learning estimator's trained network, for example).
+    With cfg.precision "float32", the scenario and the vehicle's configs are cast to float32
+    here; the record's vehicle-side fields come back in float32.
     Returns:
         FlightRecord with NumPy leaves, (T, ...) or (B, T, ...); with return_carry,
         (record, carry).
@@ -131,25 +134,70 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
     if per_flight_estimator and not batched:
         raise ValueError("per_flight_estimator needs batched=True")
+    if cfg.precision != "float64":  # the vehicle's side in float32 (LoopConfig.precision)
+        cfg = cfg.with_precision(cfg.precision)
+        sc = cast_floats(sc, cfg.dtype)
     if per_flight_estimator:
         init, run = _init_batch_est, _run_batch_est
     elif batched:
         init, run = _init_batch, _run_batch
     else:
         init, run = _init_single, _run_single
-    if batched:  # split the flights over the CPU cores (a no-op on one device)
-        sc, key = shard_batch(sc), shard_batch(key)
-        if per_flight_estimator:
-            arrays, static = eqx.partition(estimator, eqx.is_array)
-            estimator = eqx.combine(shard_batch(arrays), static)
-    carry = _strong(init(cfg, estimator, _slice_refs(sc, 0, chunk_frames, axis), key))
+    B = int(key.shape[0]) if batched else 1
+    if batched:  # tiles of the batch, each split over the CPU cores (no-op on one device)
+        flights = []
+        for idx in batch_tiles(B, len(batch_devices())):
+            pick = functools.partial(_pick, idx=idx)
+            est = estimator
+            if per_flight_estimator:
+                arrays, static = eqx.partition(pick(estimator), eqx.is_array)
+                est = eqx.combine(shard_batch(arrays), static)
+            flights.append((est, shard_batch(pick(sc)), shard_batch(pick(key))))
+    else:
+        flights = [(estimator, sc, key)]
+    carries = [_strong(init(cfg, est, _slice_refs(s_, 0, chunk_frames, axis), k_))
+               for est, s_, k_ in flights]
     parts = []
     for a in range(0, n, chunk_frames):
-        chunk = _slice_refs(sc, a, a + chunk_frames, axis)
-        carry, rec = run(cfg, estimator, chunk, carry, jnp.asarray(a))
-        parts.append(jax.tree.map(np.asarray, rec))
+        for t, (est, s_, _) in enumerate(flights):
+            carries[t], rec = run(cfg, est, _slice_refs(s_, a, a + chunk_frames, axis),
+                                  carries[t], jnp.asarray(a))
+            parts.append(jax.tree.map(np.asarray, rec))
         if progress is not None:
             progress(min(a + chunk_frames, n), n)
-    rec = jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts)
+    # parts: chunk after chunk, the tiles of each chunk in order
+    n_t = len(flights)
+    tiles = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts[t::n_t])
+             for t in range(n_t)]
+    rec = jax.tree.map(lambda *xs: np.concatenate(xs)[:B] if batched else xs[0], *tiles)
     rec = jax.tree.map(lambda x: np.take(x, np.arange(n), axis=axis), rec)
-    return (rec, carry) if return_carry else rec
+    if not return_carry:
+        return rec
+    carry = carries[0] if not batched else jax.tree.map(
+        lambda *xs: jnp.concatenate(xs)[:B], *carries)
+    return rec, carry
+
+
+def _pick(tree, idx):
+    """The flights `idx` of a batched tree (every array leaf indexed on its leading axis)."""
+    return jax.tree.map(lambda x: x[idx] if eqx.is_array(x) else x, tree)
+
+
+# Flights per compiled call of a batch at most: a larger batch is flown in tiles of equal size,
+# one after another, so one call's buffers stay bounded. Its speed does not depend on the tile
+# here: at 1024 flights, tiles of 128, 256 and 1024 ran within the machine's noise (+-15 %,
+# on a 2-core machine, 2026-12-18). What pays is the padding to the device count:
+# a batch of 3 or 13 hand-MHE flights ran on one core, padded to 4 or 14 on both, 1.3 x faster.
+BATCH_TILE = 1024
+
+
+def batch_tiles(B: int, n_devices: int = 1, tile: int = BATCH_TILE) -> list[np.ndarray]:
+    """The flight indices of each tile of a batch of B: as few tiles as `tile` allows, of
+    equal size, a multiple of `n_devices` (so that every tile is split over the cores); the
+    last is padded by repeating the batch's last flight, whose copies are dropped afterwards."""
+    if B < 1:
+        raise ValueError(f"a batch needs at least one flight, got {B}")
+    n = -(-B // tile)
+    size = -(-B // n)
+    size = -(-size // n_devices) * n_devices
+    return [np.minimum(np.arange(a, a + size), B - 1) for a in range(0, n * size, size)]

@@ -137,7 +137,9 @@ def wind_at(field: WindField, gust: Float[Array, "F 3"],
 @jax.jit
 def gust_init(field: WindField, key: Array) -> Float[Array, "F 3"]:
     """Draw the gust state from its stationary distribution N(0, I), shape (F, 3)."""
-    return jax.random.normal(key, (field.n_fans, 3), dtype=jnp.float64)
+    # drawn in float64, then in the field's float type: a seed gives the same gusts in either
+    return jax.random.normal(key, (field.n_fans, 3), dtype=jnp.float64).astype(
+        field.turbulence_time_constant.dtype)
 
 
 def gust_step(field: WindField, gust: Float[Array, "F 3"], noise: Float[Array, "F 3"],
