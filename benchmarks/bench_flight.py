@@ -45,38 +45,55 @@ def _timed(fn):
     return out, time.perf_counter() - t0
 
 
-def measure(precision: str, path: str, batch: int, frames: int, repeats: int) -> dict:
-    """The figures of one precision: single flight, batch, compile times."""
+def flights(precision: str, path: str, batch: int, frames: int):
+    """(fly one 20 s figure-8 with seed r, fly the batch) for one precision."""
     m = base_method()
     cfg = LoopConfig.default(path=path, precision=precision)  # type: ignore[arg-type]
     sc = environment_scenario(3, "figure8")
     sc20 = sc._replace(**{f: getattr(sc, f)[:T] for f in _REF})
-    ticks = cfg.ticks_per_frame
-
-    _, compile_s = _timed(lambda: simulate(cfg, m.estimator, sc20, sim_key(0), chunk_frames=250))
-    single = [_timed(lambda r=r: simulate(cfg, m.estimator, sc20, sim_key(r),
-                                          chunk_frames=250))[1] for r in range(repeats)]
-    single_s = float(np.median(single))
-
     scb = stack_scenarios([sc20] * batch)
     scb = scb._replace(**{f: getattr(scb, f)[:, :frames] for f in _REF})
     keys = sim_keys(np.arange(batch))
 
-    def fly_batch():
+    def one(r):
+        return simulate(cfg, m.estimator, sc20, sim_key(r), chunk_frames=250)
+
+    def many():
         return simulate(cfg, m.estimator, scb, keys, batched=True, chunk_frames=frames)
 
-    _, batch_compile_s = _timed(fly_batch)
-    batch_s = float(np.median([_timed(fly_batch)[1] for _ in range(repeats)]))
-    return {"single_flight_s": single_s, "single_drone_steps_per_s": T * ticks / single_s,
-            "batch_drone_steps_per_s": batch * frames * ticks / batch_s,
-            "compile_s": compile_s, "batch_compile_s": batch_compile_s}
+    return one, many
+
+
+def measure(precisions, path: str, batch: int, frames: int, repeats: int) -> dict:
+    """The figures of each precision: compiles first, then the timed runs of the precisions
+    in turn, round after round, so that a slow spell of a shared machine falls on all of them
+    alike; the median and the best of the rounds."""
+    ticks = LoopConfig.default().ticks_per_frame
+    fns = {p: flights(p, path, batch, frames) for p in precisions}
+    figs = {}
+    for p, (one, many) in fns.items():
+        figs[p] = {"compile_s": _timed(lambda one=one: one(0))[1],
+                   "batch_compile_s": _timed(many)[1], "single": [], "batch": []}
+    for r in range(repeats):
+        for p, (one, many) in fns.items():
+            figs[p]["single"].append(_timed(lambda one=one, r=r: one(r))[1])
+            figs[p]["batch"].append(_timed(many)[1])
+    out = {}
+    for p, f in figs.items():
+        single, batched = np.array(f.pop("single")), np.array(f.pop("batch"))
+        out[p] = {**f, "single_flight_s": float(np.median(single)),
+                  "single_drone_steps_per_s": T * ticks / float(np.median(single)),
+                  "batch_drone_steps_per_s": batch * frames * ticks / float(np.median(batched)),
+                  "batch_drone_steps_per_s_best": batch * frames * ticks / float(batched.min()),
+                  "repeats": repeats}
+    return out
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--batch-frames", type=int, default=100, help="frames flown by the batch")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="timed rounds (median, best)")
     ap.add_argument("--path", choices=LOOP_PATHS, default="direct",
                     help="sensing and control path of the loop")
     ap.add_argument("--precision", nargs="+", choices=PRECISIONS, default=list(PRECISIONS),
@@ -84,14 +101,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--json", default=None, help="write the figures to this JSON file")
     args = ap.parse_args(argv)
 
-    figs = {p: measure(p, args.path, args.batch, args.batch_frames, args.repeats)
-            for p in args.precision}
+    figs = measure(args.precision, args.path, args.batch, args.batch_frames, args.repeats)
     res = {"path": args.path, "batch_size": args.batch, **figs,
            "machine": f"{platform.machine()}, {jax.device_count()} x {jax.devices()[0].platform}",
            "jax": jax.__version__, "cnmhe": cnmhe.__version__}
     rows = [("one 20 s figure-8 after compile [s]", "single_flight_s", "{:14.3f}"),
             ("single flight drone-steps/s", "single_drone_steps_per_s", "{:14,.0f}"),
             (f"batch of {args.batch} drone-steps/s", "batch_drone_steps_per_s", "{:14,.0f}"),
+            ("  the best round", "batch_drone_steps_per_s_best", "{:14,.0f}"),
             ("compile, single (incl. first run) [s]", "compile_s", "{:14.2f}"),
             ("compile, batch (incl. first run) [s]", "batch_compile_s", "{:14.2f}")]
     print(f"{'figure (path ' + args.path + ')':38s}" + "".join(f"{p:>14s}" for p in figs))

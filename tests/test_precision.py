@@ -6,6 +6,7 @@ float64 but scalars; the off-board estimator still runs in float64. Batches are 
 padded to the device count, and a tiled batch is the same flights as one call."""
 
 import functools
+import json
 
 import jax
 import jax.numpy as jnp
@@ -161,3 +162,37 @@ def test_a_tiled_batch_is_the_same_flights(monkeypatch):
     want_p = np.concatenate([c_first.onboard.plant.p_w, c_last.onboard.plant.p_w[1:]])
     np.testing.assert_allclose(c_tiled.onboard.plant.p_w, want_p, rtol=1e-12, atol=1e-12)
     assert not np.allclose(tiled.p_w[0], tiled.p_w[2])  # three different flights
+
+
+def test_fly_and_evaluate_take_the_precision(tmp_path, monkeypatch):
+    """`cnmhe fly --precision float32` flies the float64 flight to the stated tolerance and
+    says so in metrics.json; `evaluate` hands the precision to its grid; a bad value is named."""
+    from typer.testing import CliRunner
+
+    from cnmhe.cli import _sim, app
+
+    runner = CliRunner()
+    args = ["fly", "--env", "2", "--trajectory", "hover", "--corner", "1", "--seed", "7"]
+    got = {}
+    for prec in ("float64", "float32"):
+        r = runner.invoke(app, [*args, "--precision", prec, "--out", str(tmp_path / prec)])
+        assert r.exit_code == 0, r.output
+        got[prec] = json.loads((tmp_path / prec / "metrics.json").read_text())
+    assert got["float32"]["precision"] == "float32" and got["float64"]["precision"] == "float64"
+    assert abs(got["float32"]["rmse_ape"] - got["float64"]["rmse_ape"]) < TOL_P_M
+    assert got["float32"]["rmse_ape"] != got["float64"]["rmse_ape"]
+
+    seen = []
+
+    def grid(method, flights, *, cfg=None, **kw):
+        seen.append(cfg.precision)
+        raise RuntimeError("stop after the configuration")
+
+    monkeypatch.setattr(_sim, "evaluate_grid", grid)
+    r = runner.invoke(app, ["evaluate", "--seeds", "1", "--envs", "3", "--precision", "float32",
+                            "--out", str(tmp_path / "ev")])
+    assert seen == ["float32"] and isinstance(r.exception, RuntimeError)
+    r = runner.invoke(app, ["fly", "--precision", "float16"])
+    assert r.exit_code == 2
+    assert "'float16' is not one of 'float64', 'float32'" in " ".join(
+        r.stderr.replace("\u2502", " ").split())

@@ -102,6 +102,21 @@ class Vehicle(StrEnum):
     crazyflie21_rotorpy = "crazyflie21_rotorpy"
 
 
+class PrecisionChoice(StrEnum):
+    """Float type of the vehicle's side of a simulated flight (`cnmhe.sim.PRECISIONS`)."""
+
+    float64 = "float64"
+    float32 = "float32"
+
+
+def precision_option():
+    """The --precision option of the simulator's flight commands."""
+    return typer.Option(PrecisionChoice.float64, "--precision",
+                        help="float type of the simulated vehicle (plant, sensors, EKF, "
+                             "control): float32 is the Crazyflie's own and faster in large "
+                             "batches; the estimator runs in float64 either way")
+
+
 class RecogniseFrom(StrEnum):
     """The force the bank's recogniser reads in a replay (`BankEstimator.recognise_from`)."""
 
@@ -117,6 +132,7 @@ MIRRORS: dict[type[Enum], str] = {
     MethodChoice: "cnmhe.experiments:METHODS",
     Layout: "cnmhe.dynamics:LAYOUTS", Vehicle: "cnmhe.dynamics:VEHICLES",
     RecogniseFrom: "cnmhe.contextual._switching:SOURCES",
+    PrecisionChoice: "cnmhe.sim:PRECISIONS",
 }
 
 

@@ -15,9 +15,11 @@ from cnmhe.cli._options import (
     Executor,
     Layout,
     MethodChoice,
+    PrecisionChoice,
     TrajectoryChoice,
     Vehicle,
     lab_option,
+    precision_option,
     read_lab,
 )
 from cnmhe.cli._outdir import check_output_folder
@@ -45,6 +47,7 @@ FORCE = typer.Option(False, "--force", help="replace OUT if it already holds a r
 
 
 LAB = lab_option()
+PRECISION = precision_option()
 
 
 @app.command("contexts")
@@ -125,6 +128,7 @@ def fly_command(
                                              "at most 1.28 s; beyond 0.1 s the flight is "
                                              "flagged)"),
     out: Path = typer.Option(None, help="output folder (default runs/fly-...)"),
+    precision: PrecisionChoice = PRECISION,
     lab: Path = LAB,
     force: bool = FORCE,
 ):
@@ -148,7 +152,8 @@ def fly_command(
         m = resolve_method(name, model=model, bank=bank, env=env_, lab=lab_)
         params = get_vehicle(vehicle.value, layout.value)
         cfg = loop_config(m, lab_, params=params, loss_prob=packet_loss,
-                          uplink_latency_s=latency, downlink_latency_s=latency)
+                          uplink_latency_s=latency, downlink_latency_s=latency,
+                          precision=precision.value)
         if traj == "line":
             sc = training_scenario(context or "no_wind", params=params, lab=lab_)
         else:
@@ -167,6 +172,7 @@ def fly_command(
         meta = {"env": env, "trajectory": traj, "method": name, "context": context,
                 "seed": seed, "corner": corner, "vehicle": vehicle.value, "layout": layout.value,
                 "loss_prob": packet_loss, "latency_s": latency, "lab": lab_.name,
+                "precision": precision.value,
                 "lab_source": lab_.source, "wall_s": round(wall, 3)}
         title = f"env {env}, {traj}, {name}" + (f", {context}" if context else "")
         field = sc.field
@@ -185,6 +191,7 @@ def evaluate_command(
     model: Path = typer.Option(None, help="trained model file (mhe, neuromhe)"),
     bank: Path = typer.Option(None, help="model bank folder"),
     out: Path = typer.Option(Path("runs/evaluate"), help="output folder"),
+    precision: PrecisionChoice = PRECISION,
     lab: Path = LAB,
     force: bool = FORCE,
 ):
@@ -205,7 +212,8 @@ def evaluate_command(
     with _claim(out, "replace", force) as dest:
         with _progress() as bar:
             task = bar.add_task(f"{m.name}: {len(flights)} flights", total=len(flights))
-            rows, _ = evaluate_grid(m, flights, lab=lab_,
+            cfg = loop_config(m, lab_, precision=precision.value)
+            rows, _ = evaluate_grid(m, flights, lab=lab_, cfg=cfg,
                                     progress=lambda d, n: bar.update(task, completed=d))
         tables = "\n\n".join([
             format_table(summarize(rows, "rmse_ape"), f"RMSE APE [m], {m.name}, {seeds} seeds"),

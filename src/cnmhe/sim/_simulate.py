@@ -147,7 +147,8 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
     if batched:  # tiles of the batch, each split over the CPU cores (no-op on one device)
         flights = []
         for idx in batch_tiles(B, len(batch_devices())):
-            pick = functools.partial(_pick, idx=idx)
+            whole = len(idx) == B  # one tile of the batch as it is: nothing to gather
+            pick = (lambda tree: tree) if whole else functools.partial(_pick, idx=idx)
             est = estimator
             if per_flight_estimator:
                 arrays, static = eqx.partition(pick(estimator), eqx.is_array)
