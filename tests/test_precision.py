@@ -125,7 +125,8 @@ def test_precision_is_checked_at_the_boundary():
 
 
 def test_batch_tiles_by_hand():
-    assert [t.tolist() for t in batch_tiles(3, 2)] == [[0, 1, 2, 2]]
+    assert [t.tolist() for t in batch_tiles(3, 2)] == [[0, 1, 2]]  # small: not padded
+    assert [t.tolist() for t in batch_tiles(13, 2)] == [list(range(13)) + [12]]
     assert [t.tolist() for t in batch_tiles(4, 2)] == [[0, 1, 2, 3]]
     assert [t.tolist() for t in batch_tiles(5, 1, tile=2)] == [[0, 1], [2, 3], [4, 4]]
     tiles = batch_tiles(1025, 2, tile=1024)  # two tiles of 513, padded to 514 each
@@ -136,7 +137,7 @@ def test_batch_tiles_by_hand():
 
 
 def test_a_tiled_batch_is_the_same_flights(monkeypatch):
-    """Three flights in tiles of two (the last padded by a copy of flight 2), with the carry
+    """Three flights in tiles of two (the last filled by a copy of flight 2), with the carry
     joined and the progress reported per chunk over the whole batch, against the same flights
     in batches of two flown whole (one compiled program serves both)."""
     m = base_method()

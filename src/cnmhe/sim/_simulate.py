@@ -187,18 +187,24 @@ def _pick(tree, idx):
 # Flights per compiled call of a batch at most: a larger batch is flown in tiles of equal size,
 # one after another, so one call's buffers stay bounded. Its speed does not depend on the tile
 # here: at 1024 flights, tiles of 128, 256 and 1024 ran within the machine's noise (+-15 %,
-# on a 2-core machine, 2026-12-18). What pays is the padding to the device count:
-# a batch of 3 or 13 hand-MHE flights ran on one core, padded to 4 or 14 on both, 1.3 x faster.
+# on a 2-core machine, 2026-12-18). What pays is the padding to the device count: a batch
+# of 13 hand-MHE flights ran on one core, padded to 14 on both, 1.3 x faster (3 padded to 4:
+# 1.28 x). Padding costs its extra flights' work, which is lost when the other cores are busy
+# anyway (two test workers, say), so small batches, where it would cost a third or more, are
+# not padded.
 BATCH_TILE = 1024
+PAD_FROM = 8  # flights: a batch this large is padded to the device count (<= 1/8 more work)
 
 
 def batch_tiles(B: int, n_devices: int = 1, tile: int = BATCH_TILE) -> list[np.ndarray]:
     """The flight indices of each tile of a batch of B: as few tiles as `tile` allows, of
-    equal size, a multiple of `n_devices` (so that every tile is split over the cores); the
-    last is padded by repeating the batch's last flight, whose copies are dropped afterwards."""
+    equal size, from PAD_FROM flights on a multiple of `n_devices` (so that every tile is
+    split over the cores); the last is padded by repeating the batch's last flight, whose
+    copies are dropped afterwards."""
     if B < 1:
         raise ValueError(f"a batch needs at least one flight, got {B}")
     n = -(-B // tile)
     size = -(-B // n)
-    size = -(-size // n_devices) * n_devices
+    if B >= PAD_FROM:
+        size = -(-size // n_devices) * n_devices
     return [np.minimum(np.arange(a, a + size), B - 1) for a in range(0, n * size, size)]
