@@ -28,6 +28,24 @@ def test_a_process_appends_its_compiles_at_exit(tmp_path):
     assert all(r["command"].endswith("-c") for r in rows)
 
 
+def test_a_process_killed_by_a_signal_keeps_what_it_flushed(tmp_path):
+    """A worker that dies by a signal runs no exit hook: every FLUSH_EVERY events are written
+    as they come, so the log keeps all but its last few (here 70 programs make at least 210
+    events: the first 200 are written at the flush, the rest die with the process)."""
+    log = tmp_path / "compiles.jsonl"
+    code = ("import os, signal; import cnmhe; cnmhe.configure(); import jax\n"
+            "from cnmhe.runtime import _setup\n"
+            "assert _setup.FLUSH_EVERY == 200\n"
+            "for k in range(70): jax.jit(lambda x, k=k: x * k)(1.0)\n"
+            "os.kill(os.getpid(), signal.SIGKILL)")
+    env = {**os.environ, "CNMHE_COMPILE_LOG": str(log), "CNMHE_JAX_CACHE": ""}
+    r = subprocess.run([sys.executable, "-c", code], env=env, timeout=120)
+    assert r.returncode == -9
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    lambdas = [x for x in rows if "lambda" in x["fun"]]
+    assert len(rows) == 200 and 150 <= len(lambdas) <= 200  # one flush, no exit hook
+
+
 def test_the_report_sums_by_file_command_and_program(tmp_path, capsys):
     log = tmp_path / "compiles.jsonl"
     lines = [

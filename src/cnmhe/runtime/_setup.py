@@ -9,9 +9,9 @@ and every worker process call `configure()` once, first thing, before any array 
   (CNMHE_JAX_CACHE="" switches it off, another path moves it). It is given a size cap, which is
   what makes JAX take a file lock around each read and write: without one, a worker could read
   an entry another process was still writing and abort inside XLA's deserialiser.
-CNMHE_COMPILE_LOG=PATH makes a process append, when it exits, one JSON line per program it
-traced or compiled (what, how long, which command and which test), for finding where a run's time
-goes (`scripts/compile_report.py` sums a run's lines).
+CNMHE_COMPILE_LOG=PATH makes a process append, as it goes and when it exits, one JSON line per
+program it traced or compiled (what, how long, which command and which test), for finding where
+a run's time goes (`scripts/compile_report.py` sums a run's lines).
 A library user who builds on cnmhe calls it too (`cnmhe.configure()`).
 """
 
@@ -77,9 +77,13 @@ def configure(*, x64: bool = True) -> Runtime:
     return _configured
 
 
+FLUSH_EVERY = 200  # events: a process that dies by a signal loses at most these
+
+
 def _log_compiles(path: str) -> None:
     """Record JAX's trace, lowering and compile events (compile includes a cache load) of this
-    process and append them to `path` at exit, one JSON line each."""
+    process and append them to `path`, one JSON line each, every FLUSH_EVERY events and at
+    exit (a test worker killed by a signal, which skips the exit hooks, kept nothing before)."""
     events: list[dict] = []
     kinds = {"/jax/core/compile/jaxpr_trace_duration": "trace",
              "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower",
@@ -90,12 +94,22 @@ def _log_compiles(path: str) -> None:
             events.append({"kind": kinds[event], "s": round(duration_secs, 4),
                            "fun": str(meta.get("fun_name", "")),
                            "test": os.environ.get("PYTEST_CURRENT_TEST", "")})
+            if len(events) >= FLUSH_EVERY:
+                write()
 
     def write() -> None:
         command = " ".join(sys.argv)
-        with open(path, "a") as out:
-            for e in events:
-                out.write(json.dumps({**e, "pid": os.getpid(), "command": command}) + "\n")
+        lines = "".join(json.dumps({**e, "pid": os.getpid(), "command": command}) + "\n"
+                        for e in events)
+        events.clear()
+        if not lines:
+            return
+        # one write of an O_APPEND file: the lines of processes writing at once do not mix
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, lines.encode())
+        finally:
+            os.close(fd)
 
     jax.monitoring.register_event_duration_secs_listener(listen)
     atexit.register(write)
