@@ -158,18 +158,15 @@ def simulate(cfg: LoopConfig, estimator, sc: Scenario, key, *, batched: bool = F
         flights = [(estimator, sc, key)]
     carries = [_strong(init(cfg, est, _slice_refs(s_, 0, chunk_frames, axis), k_))
                for est, s_, k_ in flights]
-    parts = []
+    parts = [[] for _ in flights]  # each tile's chunks
     for a in range(0, n, chunk_frames):
         for t, (est, s_, _) in enumerate(flights):
             carries[t], rec = run(cfg, est, _slice_refs(s_, a, a + chunk_frames, axis),
                                   carries[t], jnp.asarray(a))
-            parts.append(jax.tree.map(np.asarray, rec))
+            parts[t].append(jax.tree.map(np.asarray, rec))
         if progress is not None:
             progress(min(a + chunk_frames, n), n)
-    # parts: chunk after chunk, the tiles of each chunk in order
-    n_t = len(flights)
-    tiles = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *parts[t::n_t])
-             for t in range(n_t)]
+    tiles = [jax.tree.map(lambda *xs: np.concatenate(xs, axis=axis), *p) for p in parts]
     rec = jax.tree.map(lambda *xs: np.concatenate(xs)[:B] if batched else xs[0], *tiles)
     rec = jax.tree.map(lambda x: np.take(x, np.arange(n), axis=axis), rec)
     if not return_carry:
