@@ -30,9 +30,9 @@ LoopPath = Literal["direct", "camera"]
 LOOP_PATHS: tuple[str, ...] = ("direct", "camera")
 
 # The float type of the vehicle's side of the loop (plant, sensors, EKF, Lee control, wind):
-# "float64", or "float32" as the Crazyflie's own single-precision FPU computes, and about 1.5
-# times the throughput of a large batch (benchmarks/bench_flight.py). The off-board estimator,
-# the radio's loss draws and the frame clock stay float64 either way (docs/precision.md).
+# "float64", or "float32" as the Crazyflie's own single-precision FPU computes, which is faster
+# in large batches (docs/precision.md has the figures). The off-board estimator, the radio's
+# loss draws, the noise draws and the frame clock stay float64 either way.
 Precision = Literal["float64", "float32"]
 PRECISIONS: tuple[str, ...] = ("float64", "float32")
 
