@@ -8,7 +8,10 @@ steps/s, single and batched (vmap over B windows), and writes a JSON summary wit
 Rows: "solve" (one MHE step), "gradient" (the auxiliary MHE's X = dxhat/dtheta of a solved
 step), "solve+gradient" (both, as training calls them) and "train step": exactly what training
 runs per frame, `LearningNeuroMHE.update` (features, theta by the network, solve and X, the
-supervised loss and its chain rule of Eq. 9, clipping and one Adam step).
+supervised loss and its chain rule of Eq. 9, clipping and one Adam step); "VJP, X route" and
+"VJP, adjoint": what closed-loop training runs per frame, one solve and its custom VJP (the
+gradient in theta and the window's data), theta's cotangent by the auxiliary MHE's 25
+columns (the route before 2026-12) or by the one-column adjoint (the default).
 Keys: solve_grad_ms_single, estimator_steps_per_s_batched, train_step_ms_single,
 solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop runs it), plus every row
 of the table. The windows come from a synthetic flight
@@ -43,6 +46,7 @@ from cnmhe.estimation import (
     mhe_step_and_sensitivity,
 )
 from cnmhe.estimation._mhe_model import ModelParams, TransitionInputs, step
+from cnmhe.estimation._mhe_vjp import ThetaRoute, solve_mhe
 from cnmhe.experiments import ClosedLoopTraining, train_closed_loop
 from cnmhe.learning import LossConfig, TrainConfig, build_net, learner
 from cnmhe.runtime import shard_batch
@@ -75,6 +79,22 @@ def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0) -> DownlinkMeas:
     info = FrameInfo(t, jnp.zeros((T, 3)), jnp.zeros((T, 3)), jnp.zeros((T, 3)), xs[:, 3:6],
                      xs[:, 9:12], jnp.zeros(T, jnp.int32))
     return meas, info
+
+
+def solve_vjp(cfg: MHEConfig, route: ThetaRoute):
+    """The backward pass closed-loop training runs per frame: the gradient of <x, cot> through
+    one window's solve (its custom VJP) in theta, the measurements, the inputs and the prior,
+    with theta's cotangent by `route`."""
+    def grads(sol, theta, cot):
+        def value(theta, y, u, xbar):
+            window = sol.window._replace(y=y, u=u, xbar=xbar)
+            res = solve_mhe(cfg.model, cfg.dt, window, theta * cfg.theta_scale(), sol.xhat,
+                            sol.w, horizon=cfg.horizon, r11=cfg.r11, eps=cfg.eps,
+                            iterations=cfg.iterations, theta_route=route)
+            return jnp.sum(res.x * cot)
+        w = sol.window
+        return jax.grad(value, argnums=(0, 1, 2, 3))(theta, w.y, w.u, w.xbar)
+    return grads
 
 
 def timed(fn, *args, repeats: int) -> float:
@@ -173,6 +193,9 @@ def main(argv=None) -> dict:
         "solve+gradient": (lambda s, m: mhe_step_and_sensitivity(cfg, s, m, theta),
                            (state, meas)),
         "train step": (train_step, (learn, meas, info)),
+        # closed-loop training's backward pass through one solve, both routes to theta
+        "VJP, X route": (solve_vjp(cfg, "sensitivity"), (sol, theta, sol.xhat)),
+        "VJP, adjoint": (solve_vjp(cfg, "adjoint"), (sol, theta, sol.xhat)),
     }
     # The same steps as the closed loop runs them: a lax.scan over S packets, per step. The jit
     # call of a single step also pays the dispatch of its ~40 input and output buffers.

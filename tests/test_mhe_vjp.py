@@ -1,13 +1,13 @@
 """The MHE solve's custom derivative (`_mhe_vjp.py`) against central finite differences of the
 tight solver, for theta and every input of the window, and the two routes to the theta cotangent
-(the auxiliary MHE's X, the one-column adjoint) against each other."""
+(the one-column adjoint, the auxiliary MHE's 25-column X) against each other."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cnmhe.estimation._mhe_vjp import solve_mhe, theta_adjoint
+from cnmhe.estimation._mhe_vjp import solve_mhe
 from test_mhe_data import CFG, DT, MODEL, THETA, N, fly, quick_jit, run_flight, solve, take
 
 THETA_HARD = THETA.at[12].set(0.5).at[18].set(0.6)
@@ -33,19 +33,23 @@ def _window(win, y, f, M_b, R_wb, xbar):
     return win._replace(y=y, u=win.u._replace(f=f, M_b=M_b, R_wb=R_wb), xbar=xbar)
 
 
-@pytest.fixture(scope="module")
-def vjp(problem):
+def _grads(problem, route):
     win, sol, cot = problem
 
     @quick_jit
     def grads(*args):
         def f(theta, *data):
             r = solve_mhe(MODEL, DT, _window(win, *data), theta, sol.x, sol.w, horizon=N,
-                          r11=CFG.r11, eps=CFG.eps, iterations=3)
+                          r11=CFG.r11, eps=CFG.eps, iterations=3, theta_route=route)
             return jnp.sum(r.x * cot)
         return jax.grad(f, argnums=tuple(range(6)))(*args)
 
     return grads(*_args(win))
+
+
+@pytest.fixture(scope="module")
+def vjp(problem):
+    return _grads(problem, "adjoint")
 
 
 @pytest.mark.parametrize("i", range(6), ids=FIELDS)
@@ -76,12 +80,15 @@ def test_vjp_matches_finite_differences(problem, vjp, i):
 
 
 def test_theta_cotangent_two_routes_agree(problem, vjp):
-    """x_bar . X (Eqs. 10-16, 25 columns) equals -mu^T dg/dtheta (one adjoint column)."""
-    win, sol, cot = problem
-    adj = theta_adjoint(MODEL, DT, win, THETA_HARD, sol.x, sol.w, sol.lam, cot, horizon=N,
-                        r11=CFG.r11, eps=CFG.eps)
-    np.testing.assert_allclose(np.asarray(adj), np.asarray(vjp[0]), rtol=1e-9,
-                               atol=1e-12 * float(jnp.max(jnp.abs(vjp[0]))))
+    """-mu^T dg/dtheta (one adjoint column, the default) equals x_bar . X (the auxiliary MHE's
+    Eqs. 10-16, 25 columns); the data's cotangents do not depend on the route."""
+    sens = _grads(problem, "sensitivity")
+    scale = float(jnp.max(jnp.abs(sens[0])))
+    assert scale > 0
+    np.testing.assert_allclose(np.asarray(vjp[0]), np.asarray(sens[0]), rtol=1e-9,
+                               atol=1e-12 * scale)
+    for got, ref in zip(vjp[1:], sens[1:], strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
 
 
 def test_forward_is_the_solver(problem):

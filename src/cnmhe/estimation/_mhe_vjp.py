@@ -6,16 +6,20 @@ iterations. At the optimum z* = (x, w, lam) the KKT conditions g(z*, p) = 0 hold
 g = dLagr/dz and p the problem's data (theta, the measurements y, the transition inputs u and
 the arrival prior xbar). For a cotangent xbar_c of x:
 
-- theta: xbar_c . X with X = dx/dtheta, the paper's auxiliary MHE (Eqs. 10-16,
-  `window_sensitivity`) taken with X_bar = 0: the previous window's part of d xbar/dtheta
-  reaches theta through xbar's own cotangent, so counting it here would count it twice;
-- y, u, xbar: implicit differentiation by one adjoint solve. K = dg/dz (the Lagrangian's
-  Hessian, symmetric) gives dz/dp = -K^-1 dg/dp, so the cotangent of p is -mu^T dg/dp with
-  K mu = (xbar_c, 0, 0). K mu = rhs is the KKT system of the same linear-quadratic problem as
-  the auxiliary MHE with the linear term a = -xbar_c (one column instead of 25), solved by the
-  same recursion (`auxiliary_mhe`) on the three chains and the rotational block;
-  mu^T dg/dp = d/dp <dLagr/dz (z*, p), mu>, one forward-over-reverse derivative of the
-  Lagrangian (`lagrangian`), cheap because it is written directly.
+- theta, y, u, xbar: implicit differentiation by one adjoint solve. K = dg/dz (the
+  Lagrangian's Hessian, symmetric) gives dz/dp = -K^-1 dg/dp, so the cotangent of p is
+  -mu^T dg/dp with K mu = (xbar_c, 0, 0). K mu = rhs is the KKT system of the same
+  linear-quadratic problem as the paper's auxiliary MHE (Eqs. 10-16) with the linear term
+  a = -xbar_c: one right-hand column instead of the 25 of X = dx/dtheta, solved by the same
+  recursion (`auxiliary_mhe`) on the three chains and the rotational block, so each step's
+  matrices are factorised once for all of the data's cotangents. mu^T dg/dp = d/dp
+  <dLagr/dz (z*, p), mu> is one forward-over-reverse derivative of the Lagrangian
+  (`lagrangian`), cheap because it is written directly.
+- theta by the sensitivity (`theta_route="sensitivity"`): xbar_c . X with X the auxiliary
+  MHE's dx/dtheta (`window_sensitivity`, 25 columns) taken with X_bar = 0, since the previous
+  window's part of d xbar/dtheta reaches theta through xbar's own cotangent. It is the same
+  number (a test checks) at 2.2 times the cost batched (`benchmarks/bench_mhe.py`); it was
+  the route until 2026-12 and is kept as the cross-check and the benchmark's "before".
 
 Dropped, on purpose: the cotangents of w, lam and the solver's diagnostics (w reaches only the
 next step's warm start and lam only the sensitivity, neither of which moves the optimum), and
@@ -27,7 +31,7 @@ was not finite passes no derivative at all (zeros, never NaN).
 from __future__ import annotations
 
 from functools import partial
-from typing import cast
+from typing import Literal, cast
 
 import jax
 import jax.numpy as jnp
@@ -98,8 +102,12 @@ def _data_pullback(params, dt, horizon, r11, eps, theta, y, mask, u, xbar, z, mu
     return jax.tree.map(jnp.negative, grads)
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3, 4))
-def _solve(dt: float, horizon: int, r11: float, eps: float, iterations: int,
+ThetaRoute = Literal["adjoint", "sensitivity"]
+THETA_ROUTES: tuple[ThetaRoute, ...] = ("adjoint", "sensitivity")
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2, 3, 4, 5))
+def _solve(dt: float, horizon: int, r11: float, eps: float, iterations: int, route: ThetaRoute,
            params: ModelParams, theta, y, mask, u: TransitionInputs, xbar, x_init, w_init
            ) -> SolverResult:
     weights = weight_schedule(theta, horizon, r11, eps)
@@ -107,14 +115,14 @@ def _solve(dt: float, horizon: int, r11: float, eps: float, iterations: int,
     return solve_window(params, dt, window, weights, x_init, w_init, iterations)
 
 
-def _solve_fwd(dt, horizon, r11, eps, iterations, params, theta, y, mask, u, xbar, x_init,
-               w_init):
-    res = cast(SolverResult, _solve(dt, horizon, r11, eps, iterations, params, theta, y, mask,
-                                     u, xbar, x_init, w_init))
+def _solve_fwd(dt, horizon, r11, eps, iterations, route, params, theta, y, mask, u, xbar,
+               x_init, w_init):
+    res = cast(SolverResult, _solve(dt, horizon, r11, eps, iterations, route, params, theta, y,
+                                     mask, u, xbar, x_init, w_init))
     return res, (params, theta, y, mask, u, xbar, x_init, w_init, res.x, res.w, res.lam)
 
 
-def _solve_bwd(dt, horizon, r11, eps, iterations, saved, ct: SolverResult):
+def _solve_bwd(dt, horizon, r11, eps, iterations, route, saved, ct: SolverResult):
     params, theta, y, mask, u, xbar, x_init, w_init, x, w, lam = saved
     finite = (jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(w))
               & jnp.all(jnp.isfinite(lam)))
@@ -122,13 +130,13 @@ def _solve_bwd(dt, horizon, r11, eps, iterations, saved, ct: SolverResult):
     x, w, lam = (jnp.where(finite, a, 0.0) for a in (x, w, lam))
     weights = weight_schedule(theta, horizon, r11, eps)
     window = MHEWindow(y, mask, u, xbar, jnp.zeros((12, theta.shape[0]), y.dtype))
-    # theta: the auxiliary MHE's X (prior sensitivity zero, see the module docstring).
-    X = window_sensitivity(params, dt, window, theta, x, w, lam, horizon, r11, eps)
-    theta_c = jnp.einsum("ki,kij->j", x_c, X)
-    # the data: one adjoint solve, then -(dg/dp)^T mu.
+    # One adjoint solve, then -(dg/dp)^T mu for theta and the data together.
     mu = kkt_adjoint(params, dt, window, weights, x, w, lam, x_c)
-    _, y_c, u_c, xbar_c = _data_pullback(params, dt, horizon, r11, eps, theta, y, mask, u,
-                                         xbar, (x, w, lam), mu)
+    theta_c, y_c, u_c, xbar_c = _data_pullback(params, dt, horizon, r11, eps, theta, y, mask,
+                                               u, xbar, (x, w, lam), mu)
+    if route == "sensitivity":  # the auxiliary MHE's X, prior sensitivity zero (docstring)
+        X = window_sensitivity(params, dt, window, theta, x, w, lam, horizon, r11, eps)
+        theta_c = jnp.einsum("ki,kij->j", x_c, X)
     guard = lambda a: jnp.where(finite & jnp.all(jnp.isfinite(a)), a, 0.0)
     zeros = lambda t: jax.tree.map(jnp.zeros_like, t)
     return (zeros(params), guard(theta_c), guard(y_c), jnp.zeros_like(mask),
@@ -141,23 +149,19 @@ _solve.defvjp(_solve_fwd, _solve_bwd)
 
 def solve_mhe(params: ModelParams, dt: float, window: MHEWindow, theta: Float[Array, "25"],
               x_init: Float[Array, "n1 12"], w_init: Float[Array, "n 6"], *, horizon: int,
-              r11: float, eps: float, iterations: int) -> SolverResult:
+              r11: float, eps: float, iterations: int, theta_route: ThetaRoute = "adjoint"
+              ) -> SolverResult:
     """`solve_window` with the weights of theta, differentiable in theta, y, u and xbar.
 
     Forward it is exactly `solve_window(params, dt, window, weight_schedule(theta, ...), ...)`
     (window.X_bar is not used by the solve); its derivative is the KKT recursion (module
-    docstring), not the iterations'.
+    docstring), not the iterations'. `theta_route` (static) picks how the backward pass gets
+    theta's cotangent: "adjoint" (one column, the default) or "sensitivity" (the auxiliary
+    MHE's 25 columns, the same number: a cross-check).
     """
-    return cast(SolverResult, _solve(dt, horizon, r11, eps, iterations, params, theta,
-                                     window.y, window.mask, window.u, window.xbar, x_init,
-                                     w_init))
+    if theta_route not in THETA_ROUTES:
+        raise ValueError(f"theta_route must be one of {THETA_ROUTES}, not {theta_route!r}")
+    return cast(SolverResult, _solve(dt, horizon, r11, eps, iterations, theta_route, params,
+                                     theta, window.y, window.mask, window.u, window.xbar,
+                                     x_init, w_init))
 
-
-def theta_adjoint(params: ModelParams, dt: float, window: MHEWindow, theta, x, w, lam,
-                  x_cot, *, horizon: int, r11: float, eps: float) -> Float[Array, "25"]:
-    """The theta cotangent by the adjoint route, -mu^T dg/dtheta (a cross-check of the
-    auxiliary MHE's X contraction; the two are the same number at a converged solve)."""
-    weights = weight_schedule(theta, horizon, r11, eps)
-    mu = kkt_adjoint(params, dt, window, weights, x, w, lam, x_cot)
-    return _data_pullback(params, dt, horizon, r11, eps, theta, window.y, window.mask,
-                          window.u, window.xbar, (x, w, lam), mu)[0]
