@@ -25,9 +25,10 @@ lint: $(STAMP)
 test: $(STAMP) lint
 	$(PY) scripts/run_tests.py
 
-# without the end-to-end runs marked slow (whole commands, long flights): a developer's quick check
+# without the tests marked slow (whole commands, long flights, programs of their own): a
+# developer's quick check, on two workers like `make test`; `make test` runs everything
 test-fast: $(STAMP) lint
-	$(PY) -m pytest -m "not slow"
+	$(PY) -m pytest -m "not slow" -n 2 --dist loadfile
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_flight.py

@@ -76,6 +76,7 @@ def _steady(x, t0=6.0):
     return np.asarray(x)[int(t0 / FRAME):].mean(0)
 
 
+@pytest.mark.slow
 def test_a_position_setpoint_lags_a_moving_reference_by_kd_over_kp_v():
     rec = simulate(_cfg("camera", drag=False), ZeroEstimator(), _scenario(True), sim_key(0))
     lag = _steady(rec.p_ref[:, 0] - rec.p_w[:, 0])
@@ -100,6 +101,7 @@ def _hover_force(params, wind):
     return F
 
 
+@pytest.mark.slow
 def test_a_constant_force_leaves_f_over_m_kp_and_the_feed_forward_cancels_it():
     wind = 3.0
     cfg = _cfg("camera")

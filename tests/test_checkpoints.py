@@ -111,6 +111,7 @@ KILLS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("moment,expected", [("mid-write", 1), ("before-rename", 1),
                                              ("after-rename", 2)])
 def test_a_kill_during_a_checkpoint_write_resumes_consistently(tmp_path, moment, expected):
@@ -122,6 +123,7 @@ def test_a_kill_during_a_checkpoint_write_resumes_consistently(tmp_path, moment,
     assert sorted(p.name for p in (tmp_path / "ck").iterdir()) == ["episode-0003"]
 
 
+@pytest.mark.slow
 def test_resume_accepts_another_episode_cap_but_not_other_options(tmp_path):
     assert _run(tmp_path, "save(2)") == 0
     st = _load(tmp_path, TrainConfig(max_episodes=9, samples=1))
@@ -145,6 +147,7 @@ def test_a_damaged_checkpoint_is_named_not_a_traceback(tmp_path):
     assert "Traceback" not in r.output and "JSONDecodeError" not in r.output
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_other_contexts_is_named(tmp_path):
     assert _run(tmp_path, "save(1)") == 0
     state = json.loads((tmp_path / "ck" / "episode-0001" / "progress.json").read_text())

@@ -23,6 +23,7 @@ def test_contexts_and_envs_list_everything():
     assert r.exit_code == 0 and all(str(i) in r.output for i in (1, 2, 3))
 
 
+@pytest.mark.slow
 def test_the_installed_cnmhe_command_runs_in_a_fresh_process():
     """The `cnmhe` entry point itself (the other tests call the app in this process)."""
     exe = Path(sys.executable).with_name("cnmhe")
@@ -32,6 +33,7 @@ def test_the_installed_cnmhe_command_runs_in_a_fresh_process():
     assert "no_wind" in r.stdout and "downdraft_high" in r.stdout
 
 
+@pytest.mark.slow
 def test_fly_writes_metrics_log_and_pictures(tmp_path):
     out = tmp_path / "hover"
     r = runner.invoke(app, ["fly", "--env", "2", "--trajectory", "hover", "--corner", "1",

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
@@ -28,6 +30,7 @@ def test_a_process_appends_its_compiles_at_exit(tmp_path):
     assert all(r["command"].endswith("-c") for r in rows)
 
 
+@pytest.mark.slow
 def test_a_process_killed_by_a_signal_keeps_what_it_flushed(tmp_path):
     """A worker that dies by a signal runs no exit hook: every FLUSH_EVERY events are written
     as they come, so the log keeps all but its last few (here 70 programs make at least 210

@@ -90,6 +90,7 @@ def _state(p, v, q=(1.0, 0.0, 0.0, 0.0)):
     return (jnp.asarray(p, float), jnp.asarray(v, float), jnp.asarray(q, float), jnp.zeros(3))
 
 
+@pytest.mark.slow
 def test_hover_recovers_from_tilt_and_velocity(loop):
     params, _, simulate = loop
     target = np.array([0.0, 0.0, 1.0])

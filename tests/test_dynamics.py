@@ -33,6 +33,7 @@ def test_hat_is_cross_product(w, v):
     np.testing.assert_allclose(vee(hat(jnp.asarray(w))), w, atol=1e-12)
 
 
+@pytest.mark.slow
 @given(st.one_of(vec3, tiny))
 def test_exp_is_orthonormal_and_log_inverts(phi):
     phi = phi * (np.pi * 0.95 / max(np.linalg.norm(phi), np.pi))  # keep the angle below pi
@@ -53,6 +54,7 @@ def test_quaternion_product_composes_rotations(a, b):
     assert np.allclose(q, qa, atol=1e-10) or np.allclose(q, -qa, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_gradients_finite_at_zero_rotation():
     g = jax.jacfwd(lambda p: so3_exp(p).sum())(jnp.zeros(3))
     assert np.all(np.isfinite(g))

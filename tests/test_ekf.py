@@ -61,6 +61,7 @@ def test_config_is_validated():
     np.testing.assert_allclose(EKFConfig(accel_noise=0.3).accel_noise, [0.3, 0.3, 0.3])
 
 
+@pytest.mark.slow
 def test_level_known_attitude_equals_linear_kalman_filter(run):
     """theta0 = 0, no gyro noise, gyro = 0, no attitude updates: p/v is a linear KF exactly."""
     cfg = EKFConfig(accel_noise=(0.4, 0.6, 0.9), gyro_noise=0.0, theta0_std=0.0, pos_std=0.01,
@@ -111,6 +112,7 @@ def test_level_known_attitude_equals_linear_kalman_filter(run):
 predict, update, step = jax.jit(ekf_predict), jax.jit(ekf_update), jax.jit(ekf_step)
 
 
+@pytest.mark.slow
 def test_false_flags_change_nothing():
     cfg = EKFConfig()
     s = ekf_init(cfg, _nav0(q=quat_exp(jnp.array([0.1, -0.2, 0.3]))))
@@ -132,6 +134,7 @@ def test_false_flags_change_nothing():
     np.testing.assert_array_equal(nav.q_wb, s3.q_wb)
 
 
+@pytest.mark.slow
 def test_static_attitude_converges_to_truth(run):
     cfg = EKFConfig(theta0_std=0.3, att_std=0.02, gyro_noise=0.005)
     q_true = quat_exp(jnp.array([0.2, -0.1, 1.0]))

@@ -90,6 +90,7 @@ def batch(request, tmp_path_factory):
                  dict(os.environ), cpus_before, os.sched_getaffinity(0))
 
 
+@pytest.mark.slow
 def test_parallel_results_in_job_order_and_float64(batch):
     results = batch.error.results
     serial = run_jobs(sum_of_squares, [{"n": n, "scale": 0.1} for n in NS], executor="serial")
@@ -99,6 +100,7 @@ def test_parallel_results_in_job_order_and_float64(batch):
     assert [results[i] for i in (0, 1, 9)] == [0, 1, 3]
 
 
+@pytest.mark.slow
 def test_parallel_progress_once_per_job(batch):
     n = len(batch.jobs)
     assert [(done, total) for done, total, _ in batch.calls] == [(i, n) for i in range(1, n + 1)]

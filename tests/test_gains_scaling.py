@@ -53,6 +53,7 @@ def _errors(cfg):
     return np.linalg.norm(np.asarray(rec.p_w) - np.asarray(rec.p_ref), axis=-1)
 
 
+@pytest.mark.slow
 def test_a_heavy_quadrotor_hovers_and_tracks_a_line_with_the_default_gains():
     e = _errors(LoopConfig.default(froude(2.6)))
     # measured 16.5 mm at most on the line (9 mm RMS), 3.4 mm in the last 2 s of the hover;

@@ -161,6 +161,7 @@ def figure8_pair(world):
     return {kind: _fly(world, "figure8", kind) for kind in ("full_state", "attitude")}
 
 
+@pytest.mark.slow
 def test_sim_flies_the_attitude_path_and_lands(figure8_pair):
     link, flight, truth, rmse = figure8_pair["attitude"]
     assert flight.outcome == "completed" and flight.events == []

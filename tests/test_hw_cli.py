@@ -80,6 +80,7 @@ def short_flight():
     return flight, link.truth(), cfg, sc, lab
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("with_truth", [True, False])
 def test_written_like_cnmhe_fly_and_the_log_reads_back(short_flight, tmp_path, with_truth):
     flight, truth, cfg, sc, lab = short_flight

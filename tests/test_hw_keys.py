@@ -18,6 +18,8 @@ from cnmhe.hardware._keys import landing_key
 from cnmhe.sim import environment_scenario
 from cnmhe.world import default_lab
 
+pytestmark = pytest.mark.slow  # whole flights: `make test-fast` skips this file
+
 try:
     import termios
 except ImportError:  # no POSIX terminals here: the pty tests skip

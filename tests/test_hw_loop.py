@@ -13,6 +13,8 @@ from cnmhe.io import validate_log
 from cnmhe.sim import environment_scenario
 from cnmhe.world import default_lab
 
+pytestmark = pytest.mark.slow  # whole flights: `make test-fast` skips this file
+
 FRAMES = 150  # 3 s: the rise of a hover and the start of its hold
 PROGRAMS_BEFORE = []  # the simulated vehicle's compiled frames before the link flight
 

@@ -14,6 +14,8 @@ from cnmhe.hardware._write import radio_figures
 from cnmhe.sim import environment_scenario
 from cnmhe.world import default_lab
 
+pytestmark = pytest.mark.slow  # whole flights: `make test-fast` skips this file
+
 runner = CliRunner()
 
 

@@ -90,6 +90,7 @@ def test_state_loss_holds_then_lands(setup):
     assert _calls(link) == ["land", "stop"]
 
 
+@pytest.mark.slow
 def test_tilt_stops_the_motors(setup):
     # a knock of 30 rad/s about x tilts it past 30 degrees (the controller brakes it before
     # 90, where the simulator would call it a crash); the test's limit is 30 degrees

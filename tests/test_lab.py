@@ -139,6 +139,7 @@ def test_the_shipped_lab_round_trips(tmp_path):
     assert pickle.loads(pickle.dumps(lab)) == lab  # jobs carry labs to worker processes
 
 
+@pytest.mark.slow
 def test_importing_builds_the_lab_without_a_jax_array():
     code = ("import cnmhe.world as w, cnmhe.experiments, cnmhe.logs, jax._src.xla_bridge as xb; "
             "w.default_lab(); assert not xb._backends, xb._backends; print('ok')")
@@ -298,6 +299,7 @@ def test_a_bad_lab_file_stops_a_command_before_it_writes(tmp_path, command):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_modified_lab_flies(tmp_path):
     f = tmp_path / "moved.toml"
     f.write_text(_moved_lab_text())

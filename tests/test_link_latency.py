@@ -154,6 +154,7 @@ def _cfg(latency_frames, loss):
                               downlink_latency_s=0.02 * latency_frames, loss_prob=loss)
 
 
+@pytest.mark.slow
 def test_two_latencies_and_losses_share_one_compile_and_match_the_static_link(hover, monkeypatch):
     est = base_method().estimator
     start = _compiled()
@@ -177,6 +178,7 @@ def test_two_latencies_and_losses_share_one_compile_and_match_the_static_link(ho
         np.testing.assert_array_equal(x, y, err_msg=name)
 
 
+@pytest.mark.slow
 def test_a_flight_beyond_the_design_latency_is_flagged_in_its_metrics(hover):
     m = base_method()
     res = fly(m, hover, seed=0, cfg=_cfg(50, 0.0))  # 1 s each way

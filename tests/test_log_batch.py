@@ -66,6 +66,7 @@ def test_a_batch_of_one_log_is_the_sequential_pass(flights):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_two_copies_of_a_log_learn_as_that_log_and_blanks_never_update(flights):
     fl, vehicle = flights
     est = _learner(vehicle)
@@ -118,6 +119,7 @@ def test_a_staggered_log_learns_as_its_two_pieces_from_fresh_starts(flights):
         float(whole.loss_sum) + float(pieces.loss_sum), rel=1e-10)
 
 
+@pytest.mark.slow
 def test_one_compiled_chunk_serves_every_log_length(flights):
     fl, vehicle = flights
     est = _learner(vehicle)

@@ -65,6 +65,7 @@ def test_the_lowpass_observer_recovers_the_wind_force():
         LowPassObserver(veh, 0.0)
 
 
+@pytest.mark.slow
 def test_the_cutoff_is_chosen_on_the_training_logs():
     # noisier velocity wants a slower filter
     veh = vehicle_for_log(wind_log().meta)[0]

@@ -141,6 +141,7 @@ def test_a_log_without_reference_force_cannot_train(logset):
 
 # -- training ----------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_training_from_logs_lowers_the_force_error_and_records_its_logs(logset, tmp_path):
     ctx = "left_crosswind_high"
     s = train_on_logs(logset, ctx, tmp_path, default_log_config(episodes=3))
@@ -164,6 +165,7 @@ def test_training_from_logs_lowers_the_force_error_and_records_its_logs(logset, 
     assert np.allclose(row, rm[name], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_training_is_deterministic_and_compiles_once(logset):
     """Two trainings in one process give the same model from one compiled scan: the optimiser
     and the loss are static values that compare equal, not new objects."""
@@ -190,6 +192,7 @@ def bank(logset, tmp_path_factory):
     return root, res
 
 
+@pytest.mark.slow
 def test_select_from_logs_writes_a_bank_whose_V_a_fresh_replay_reproduces(bank, logset):
     root, res = bank
     space = log_context_space(logset)
@@ -213,6 +216,7 @@ def test_select_from_logs_writes_a_bank_whose_V_a_fresh_replay_reproduces(bank, 
         assert V.values[i, LINES.index(p)] < base[LINES.index(p)]
 
 
+@pytest.mark.slow
 def test_bank_estimator_uses_the_best_pick_per_context_and_starts_calm(bank, logset):
     root, res = bank
     name, est = bank_estimator_from_folder(root, logset.vehicle)
@@ -225,6 +229,7 @@ def test_bank_estimator_uses_the_best_pick_per_context_and_starts_calm(bank, log
     assert abs(protos[LINES.index("left_crosswind_high"), 1]) > 1.0
 
 
+@pytest.mark.slow
 def test_cli_replay_with_the_bank_writes_the_chosen_context(bank, log_dir, tmp_path):
     root, res = bank
     out = tmp_path / "replay"

@@ -66,6 +66,7 @@ def batch(flights):
     return run_fixed(meas, theta)
 
 
+@pytest.mark.slow
 def test_recovers_a_constant_disturbance(batch):
     F, tau = np.asarray(batch[0][:2]), np.asarray(batch[1][:2])
     err_F = np.linalg.norm(F - D_F, axis=-1) / np.linalg.norm(D_F)
@@ -76,6 +77,7 @@ def test_recovers_a_constant_disturbance(batch):
     assert np.all(np.asarray(batch[2][:2]) == STATUS_OK)
 
 
+@pytest.mark.slow
 def test_protocol_matches_the_functional_api(flights, batch):
     """FixedWeightMHE.update is mhe_step; run_flight (with sensitivities) gives the same."""
     fl = fly(40, D_F, D_T, seed=2, sigma_v=0.02, sigma_omega=0.02)
@@ -123,6 +125,7 @@ def test_nan_theta_is_caught_inside_jit(batch):
     assert int(batch[3][3, -1]) == T + 1
 
 
+@pytest.mark.slow
 def test_neuromhe_with_an_untrained_net_is_the_fixed_mhe(flights):
     wm = WeightMap(horizon=N)
     net = WeightNet(jax.random.PRNGKey(0), np.asarray(THETA_CONST), wm, init_scale=0.0)

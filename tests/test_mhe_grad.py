@@ -59,6 +59,7 @@ def _cold(win):
     return jnp.tile(win.xbar, (N + 1, 1)), jnp.zeros((N, 6))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [17, 33])
 def test_single_window_matches_fd_and_implicit(run_hard, k):
     win = take(run_hard[1][6], k)
@@ -73,6 +74,7 @@ def test_single_window_matches_fd_and_implicit(run_hard, k):
         assert err < 1e-6, (name, err)
 
 
+@pytest.mark.slow
 def test_arrival_cost_derivative_enters_as_a_prior(run_hard):
     """A window with a theta-dependent prior (X_bar != 0): -P X_bar in L^x theta at k = 0."""
     win = take(run_hard[1][6], 25)
@@ -96,6 +98,7 @@ def test_arrival_cost_derivative_enters_as_a_prior(run_hard):
     assert max(block_errors(X0, imp).values()) > 1e-2  # the prior's derivative matters here
 
 
+@pytest.mark.slow
 def test_window_sequence_matches_fd(flight, run_hard):
     """Through 41 windows the chained X_bar makes the newest window's X the total derivative."""
     X = run_hard[1][5][-1]

@@ -101,6 +101,7 @@ def test_jacobians_and_decoupling(active):
         np.testing.assert_array_equal(G, 0.0)
 
 
+@pytest.mark.slow
 def test_costate_hessian_lives_in_the_rotational_block():
     x, w = _state()
     u = _inputs()
@@ -139,6 +140,7 @@ def test_split_merge_round_trip():
     np.testing.assert_array_equal(merge_noise(t, r), w)
 
 
+@pytest.mark.slow
 def test_small_linear_algebra():
     M = RNG.normal(size=(4, 6, 6))
     A = M @ np.swapaxes(M, -1, -2) + 6 * np.eye(6)
@@ -216,6 +218,7 @@ def test_smoother_rw_equals_dense_kkt():
     np.testing.assert_allclose(L, Ld[..., 0], atol=1e-11)
 
 
+@pytest.mark.slow
 def test_auxiliary_mhe_equals_dense_kkt():
     """Eqs. 10-16 (symmetric Cholesky form) solve a general LQ problem with cross terms."""
     N, nx, nw, m = 5, 6, 3, 4

@@ -87,6 +87,7 @@ def _close(a, b, tol):
     np.testing.assert_allclose(np.asarray(a) / scale, b / scale, atol=tol)
 
 
+@pytest.mark.slow
 def test_linear_case_equals_batch_least_squares(flight_windows):
     """Spherical inertia makes the model linear: the MHE is a weighted least-squares problem."""
     win = take(flight_windows, 25)
@@ -97,6 +98,7 @@ def test_linear_case_equals_batch_least_squares(flight_windows):
     assert np.max(np.abs(x_ls[:, 6:9])) > 0.1  # the body rates are not trivially zero
 
 
+@pytest.mark.slow
 def test_kkt_and_costate_sign(flight_windows):
     """At the solution the KKT conditions of Lagr = J + sum lam_k^T (x_{k+1} - f_k) hold,
     checked by autodiff of the Lagrangian (no solver code): the costate sign is the documented
@@ -117,6 +119,7 @@ def test_kkt_and_costate_sign(flight_windows):
     assert float(jnp.max(jnp.abs(last))) > 1e-3  # the check is not vacuous
 
 
+@pytest.mark.slow
 def test_warm_start_converges_in_fewer_iterations(flight_windows):
     prev, win = take(flight_windows, 20), take(flight_windows, 21)
     sol_prev = solve(prev, THETA_TEST, *_cold(prev))

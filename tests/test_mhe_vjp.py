@@ -52,6 +52,7 @@ def vjp(problem):
     return _grads(problem, "adjoint")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("i", range(6), ids=FIELDS)
 def test_vjp_matches_finite_differences(problem, vjp, i):
     """Every cotangent within 1e-6 relative of central differences of the 8-iteration solve
@@ -79,6 +80,7 @@ def test_vjp_matches_finite_differences(problem, vjp, i):
     assert np.linalg.norm(fd) > 0
 
 
+@pytest.mark.slow
 def test_theta_cotangent_two_routes_agree(problem, vjp):
     """-mu^T dg/dtheta (one adjoint column, the default) equals x_bar . X (the auxiliary MHE's
     Eqs. 10-16, 25 columns); the data's cotangents do not depend on the route."""
@@ -91,6 +93,7 @@ def test_theta_cotangent_two_routes_agree(problem, vjp):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
 
 
+@pytest.mark.slow
 def test_forward_is_the_solver(problem):
     """Forward, solve_mhe is solve_window with the same schedule (to rounding: another
     compiled program)."""

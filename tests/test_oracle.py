@@ -39,6 +39,7 @@ def _info(F_true_w, tau_true_b):
                      jnp.asarray(tau_true_b, float), jnp.asarray(-1))
 
 
+@pytest.mark.slow
 def test_in_the_loop_it_returns_the_last_frames_truth_exactly(flights):
     r = flights["oracle"]
     assert not r.crashed.any()
@@ -71,6 +72,7 @@ def test_torque_false_returns_the_force_and_zero_torque():
     assert np.array_equal(tau_b, [1e-3, 2e-3, 3e-3])
 
 
+@pytest.mark.slow
 def test_feeding_the_truth_forward_beats_feeding_nothing(flights):
     def rms(r):
         return float(np.sqrt(np.mean(np.sum((r.p_w - r.p_ref) ** 2, axis=1))))

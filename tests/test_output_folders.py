@@ -112,6 +112,7 @@ def test_a_failed_run_leaves_the_previous_folder_untouched(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["run"]
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_the_previous_folder_untouched(tmp_path):
     """A SIGKILL-like exit (no clean-up) inside the run: OUT is as it was; the lock it left is
     taken over by the next run."""

@@ -246,6 +246,7 @@ def test_hub_positions_follow_pose(cf):
                                @ np.asarray(quat_to_rot(s.q_wb)).T, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_step_output_is_taken_at_the_start_and_step_vmaps(cf):
     params, geom = cf
     rng = np.random.default_rng(1)

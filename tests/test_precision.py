@@ -29,6 +29,8 @@ from cnmhe.sim import (
 )
 from cnmhe.sim._closed_loop import _tick
 
+pytestmark = pytest.mark.slow  # whole flights: `make test-fast` skips this file
+
 N_FRAMES = 250  # 5 s of a figure-8: one chunk of the default length
 # Stated tolerances of a float32 flight against the float64 one (seed for seed). Measured on
 # whole 19 s figure-8s of environment 3: 0.11 mm, 0.03 mN, quaternion components 8e-5.

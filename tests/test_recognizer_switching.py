@@ -50,6 +50,7 @@ def test_wind_estimate_inverts_the_drag_model():
     np.testing.assert_allclose(wind_estimate(cfg, v, F), wind, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_every_nominal_context_is_recognised(rec):
     for ctx in CONTEXTS:
         w = np.asarray(ctx.wind_dir_w) * ctx.speed
@@ -106,6 +107,7 @@ def _info(ctx):
     return FrameInfo(jnp.asarray(0.0), z, z, z, z, z, jnp.asarray(ctx, jnp.int32))
 
 
+@pytest.mark.slow
 def test_oracle_switches_models_without_resetting_the_window():
     a, b = _nets()
     rec = RecognizerConfig.nominal(CONTEXTS, crazyflie21())
@@ -129,6 +131,7 @@ def test_oracle_switches_models_without_resetting_the_window():
     assert int(sa.mhe.step) == 30
 
 
+@pytest.mark.slow
 def test_single_mode_always_uses_the_one_model():
     a, b = _nets()
     rec = RecognizerConfig.nominal(CONTEXTS, crazyflie21())

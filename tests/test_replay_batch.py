@@ -96,6 +96,7 @@ def test_group_size_is_even_and_divisible_by_the_devices():
         group_size(4, 0, 1)
 
 
+@pytest.mark.slow
 def test_the_tag_is_the_context_the_bank_chose_per_packet():
     wm = WeightMap()
     raw = wm.raw(default_theta())

@@ -25,6 +25,7 @@ def test_baselines_are_the_ekf_and_the_fixed_weight_mhe_on_the_logs_vehicle():
     assert ests["mhe"].cfg.vehicle.mass == v.mass == ests["ekf"].vehicle.mass
 
 
+@pytest.mark.slow
 def test_replay_example_prints_the_rmse_table_and_writes_files(tmp_path, monkeypatch):
     # The CLI's own estimators, swapped for two cheap ones: this tests the command, not them.
     monkeypatch.setattr(log_commands, "baseline_estimators",

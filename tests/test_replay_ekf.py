@@ -96,6 +96,7 @@ def kalman_filter(m, J, cfg, meas):
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_ekf_equals_exact_kalman_filter_on_a_linear_case():
     # Isotropic inertia: omega x J omega vanishes and the model is exactly linear.
     veh = dataclasses.replace(crazyflie21(), inertia=jnp.full(3, 2.0e-5))
@@ -135,6 +136,7 @@ def _model_flight(T, d_f, d_t, seed, veh):
     return meas, xs
 
 
+@pytest.mark.slow
 def test_ekf_recovers_a_constant_disturbance_on_the_nonlinear_model():
     veh = crazyflie21()
     d_f, d_t = np.array([0.02, -0.012, 0.015]), np.array([1.5e-5, -1.0e-5, 5e-6])
@@ -153,6 +155,7 @@ def test_ekf_recovers_a_constant_disturbance_on_the_nonlinear_model():
     assert e_filter < 0.7 * e_meas
 
 
+@pytest.mark.slow
 def test_lost_and_broken_packets_get_the_prediction_only():
     veh = crazyflie21()
     meas, _ = _model_flight(T_FLIGHT, np.array([0.01, 0, 0]), np.zeros(3), 2, veh)

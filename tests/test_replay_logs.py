@@ -186,6 +186,7 @@ def test_a_log_without_moment_or_motors_is_replayed_with_a_warning(line_log):
     np.testing.assert_array_equal(prep.info.p_meas, line_log.p_w)
 
 
+@pytest.mark.slow
 def test_replay_logs_writes_estimates_summary_and_plots(examples, tmp_path):
     names = ["line_headwind_low_s0", "line_left_crosswind_high_s0", "line_left_crosswind_high_s1"]
     paths = [examples[n] for n in names]

@@ -32,6 +32,7 @@ def flight():
     return cfg, est, rec, recorded_packets(carry.est, N_FRAMES)
 
 
+@pytest.mark.slow
 def test_replayed_log_gives_the_live_estimates(flight, tmp_path):
     cfg, est, rec, packets = flight
     assert 0 < (~packets.meas.valid).sum() < N_FRAMES // 3  # lost packets are exercised
@@ -46,6 +47,7 @@ def test_replayed_log_gives_the_live_estimates(flight, tmp_path):
     np.testing.assert_allclose(tau, rec.tau_est_b, rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_packets_are_the_record_shifted_by_the_link(flight):
     """What the estimator saw = the on-board EKF's output L frames late, the commands of the
     frame before that, and the downlink's delivery flags; record_to_log without the recorder
@@ -66,6 +68,7 @@ def test_packets_are_the_record_shifted_by_the_link(flight):
     np.testing.assert_array_equal(log.F_res_w[L + 1:], rec.F_true_w[:-(L + 1)])
 
 
+@pytest.mark.slow
 def test_batched_replay_equals_one_by_one(flight):
     cfg, _, rec, packets = flight
     log = record_to_log(rec, cfg.params, CONTEXT, packets=packets)

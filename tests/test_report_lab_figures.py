@@ -16,6 +16,8 @@ from cnmhe.report._fig_lab import (
 )
 from cnmhe.world import CONTEXTS, ENVIRONMENTS, context_by_name, training_field
 
+pytestmark = pytest.mark.slow  # flights and pictures: `make test-fast` skips this file
+
 
 def test_force_fractions_by_hand():
     m = 0.03

@@ -26,6 +26,8 @@ from cnmhe.report import (
 from cnmhe.sim import FlightRecord
 from cnmhe.world import default_lab
 
+pytestmark = pytest.mark.slow  # flights and pictures: `make test-fast` skips this file
+
 PNG = b"\x89PNG\r\n\x1a\n"
 METHODS = ("base", "one", "k", "full")
 

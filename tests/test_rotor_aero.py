@@ -158,6 +158,7 @@ def test_translational_lift_matches_the_hand_solved_glauert_quartic():
     assert 4 * (T[16] - T[0]) / weight == pytest.approx(0.1407, abs=5e-4)  # 4 m/s
 
 
+@pytest.mark.slow
 def test_thrust_is_continuous_across_the_blends():
     """Fine sweeps through x0 = 0, -0.1, -2 and mu0 = 0.8, 1.3: no jumps, only slope changes."""
     vh = OMEGA_HOVER * np.sqrt(P.k_thrust / (2 * P.air_density * np.pi * P.rotor_radius**2))
@@ -181,6 +182,7 @@ def _grad(p, Omega, v_air):
     return jax.grad(f, argnums=(0, 1))(jnp.asarray(Omega, float), jnp.asarray(v_air, float))
 
 
+@pytest.mark.slow
 def test_gradients_are_finite_everywhere():
     p0 = dataclasses.replace(P, thrust_min=0.0)
     vh = OMEGA_HOVER * np.sqrt(P.k_thrust / (2 * P.air_density * np.pi * P.rotor_radius**2))
@@ -197,6 +199,7 @@ def test_gradients_are_finite_everywhere():
         assert np.all(np.isfinite(gO)) and np.all(np.isfinite(gv)), (Omega, v)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("v", [[0.0, 0.0, 0.0], [1.5, -0.5, 1.0], [0.5, 0.3, -2.5]])
 def test_gradient_matches_finite_differences(v):
     """The implicit-function gradient of the Newton solve equals central differences."""

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 PROBE = """
 import jax
 from jax._src import xla_bridge
@@ -20,6 +22,7 @@ def _probe(imports: str) -> tuple[int, int]:
     return int(out[-2]), int(out[-1])
 
 
+@pytest.mark.slow
 def test_importing_the_library_starts_no_jax_backend_and_leaves_precision_alone():
     started, x64 = _probe("import cnmhe, cnmhe.world, cnmhe.sim, cnmhe.experiments, cnmhe.logs")
     assert (started, x64) == (0, 0)
@@ -31,12 +34,14 @@ def test_configure_switches_on_float64_and_is_idempotent():
     assert x64 == 1
 
 
+@pytest.mark.slow
 def test_the_command_line_configures_before_any_command_module_is_imported():
     started, x64 = _probe("import cnmhe.cli\nimport jax.numpy as jnp\n"
                           "assert jnp.asarray(1.0).dtype == jnp.float64")
     assert x64 == 1
 
 
+@pytest.mark.slow
 def test_the_shared_compile_cache_is_locked(tmp_path):
     """Workers share the cache folder; JAX locks its reads and writes only when the cache has a
     size cap, so configure() must set one (a reader once aborted on a half-written entry)."""

@@ -99,6 +99,7 @@ def test_rate_holds_values_and_raises_flags_on_the_right_ticks():
     np.testing.assert_array_equal(np.flatnonzero(r.new_p), np.arange(5, T, 5))
 
 
+@pytest.mark.slow
 def test_noise_has_the_configured_std():
     cfg = SensorConfig(pos_period=1, vel_period=1, att_period=1,
                        pos_latency=0, vel_latency=0, att_latency=0)
@@ -119,6 +120,7 @@ def test_noise_has_the_configured_std():
         assert abs(np.mean(err)) < 4 * float(std) / np.sqrt(err.size)
 
 
+@pytest.mark.slow
 def test_sensors_vmap_over_flights_and_noise_levels():
     B, T = 3, 10
     stds = jnp.array([0.0, 0.01, 0.1])

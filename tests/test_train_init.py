@@ -175,6 +175,7 @@ def test_cli_trains_from_the_tuned_theta(log_dir, tuned, tmp_path):
     assert "started at the tuned theta" in r.output
 
 
+@pytest.mark.slow
 def test_replay_keeps_two_models_of_one_name_apart(log_dir, tuned, tmp_path):
     """A tuned theta and a network trained from it share kind and context names often (two
     runs of one context): replay numbers the second instead of dropping the first."""

@@ -34,6 +34,7 @@ def test_the_reference_figures_give_the_hand_tuned_theta():
     np.testing.assert_array_equal(theta_of(TUNED), default_theta(0.02))
 
 
+@pytest.mark.slow
 def test_fit_lowers_the_training_loss_and_writes_a_replayable_model(logset, tmp_path):
     fit = fit_theta(logset, factors=(0.25, 1.0, 4.0), gammas=(0.9,), sweeps=1)
     assert fit["loss_n"] <= fit["start"] and fit["evaluations"] >= 5

@@ -119,6 +119,7 @@ def test_the_disturbance_noise_scales_with_mass_and_inertia():
         MHEConfig(weight_scale="mass")
 
 
+@pytest.mark.slow
 def test_on_a_heavy_vehicle_the_scaled_defaults_track_the_wind():
     # A 2 kg vehicle in a wind of ~1 N: with the Crazyflie's settings in newtons the hand-tuned
     # MHE and the EKF lag far behind; scaled to the vehicle they follow the force.

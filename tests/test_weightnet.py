@@ -147,6 +147,7 @@ def end_to_end_grad(net, win, features, rows, x0, w0):
     return eqx.filter_value_and_grad(loss)(net)
 
 
+@pytest.mark.slow
 def test_chain_rule_matches_autodiff_through_the_solver(problem):
     _, win, net, features, rows = problem
     theta = WM(net(features))
@@ -170,6 +171,7 @@ def test_chain_rule_matches_autodiff_through_the_solver(problem):
         np.testing.assert_allclose(g, g_ref, atol=1e-6 * scale)
 
 
+@pytest.mark.slow
 def test_decoupled_chain_rule_keeps_torque_rows_off_the_shared_factors(problem):
     """With decouple (the trainer's default) dL/dgamma comes from the force chains alone; every
     other column is the plain Eq. 9's."""
