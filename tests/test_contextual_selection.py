@@ -66,13 +66,35 @@ def test_first_pick_is_the_centre_and_the_trace_is_complete(space, table):
     for k in range(1, 4):
         # the recorded acquisition is NaN exactly on the trained contexts; the pick is its argmax
         assert set(np.flatnonzero(np.isnan(trace.acquisition[k]))) == set(trace.order[:k])
-        assert trace.order[k] == int(np.nanargmax(trace.acquisition[k]))
+        acq = trace.acquisition[k]
+        top = np.nanmax(acq)
+        assert acq[trace.order[k]] >= top - 1e-9 * abs(top)
+        assert not np.any(acq[:trace.order[k]] >= top - 1e-9 * abs(top))
         np.testing.assert_array_equal(trace.best[k], table[list(trace.order[:k])].min(axis=0))
         assert np.all(trace.sigma[k] >= 0)
     np.testing.assert_allclose(trace.coverage(), budget_trace(table, trace.order))
     V = trace.to_table(space, "synthetic_loss", seeds=(0,))
     assert V.model_names == trace.names and V.context_names == space.names
     assert V.best_model_for(trace.order[2]) == trace.names[2]  # own context: its own minimum
+
+
+def test_mirrored_contexts_tie_and_the_tie_goes_to_the_lowest_index(space):
+    """A table that depends only on the distance from calm: after the centre, the six contexts of
+    each speed score the same up to rounding. Perturbed in its last digits (as a rerun of the
+    same training perturbs V), the selection stays the same and takes the lowest index."""
+    e = space.embedding
+    table = 0.2 + 0.4 * np.sum((e - 0.5) ** 2, axis=1)[None, :] + 0.3 * space.distances()
+    orders = set()
+    for seed in range(8):
+        noise = np.random.default_rng(seed).uniform(-1.0, 1.0, table.shape)
+        V = table * (1.0 + 1e-14 * noise)
+        trace = select_contexts(space, 3, lambda i, V=V: V[i])
+        orders.add(trace.order)
+        acq = trace.acquisition[1]
+        tied = np.flatnonzero(np.abs(acq - np.nanmax(acq)) <= 1e-9 * np.nanmax(acq))
+        assert tied.size >= 2  # the case this test is about: a tie up to rounding
+        assert trace.order[1] == tied[0]
+    assert len(orders) == 1
 
 
 def test_never_picks_twice(space, table):

@@ -9,9 +9,9 @@ Three selectors (SELECTORS), one loop:
   (`_transfer.py`) predicts the whole row of each untrained context; the pick is the largest
   expected gain in coverage (Eq. 5's objective, `_gain.py`). First pick: the same rule under the
   prior, i.e. the 1-median of the space (`prior_first_pick`).
-The pick is the argmax over untrained candidates (lowest index on ties); the picked context is
-trained and evaluated (one row of V), until the budget K is spent. `first` overrides the first
-pick's rule of any selector ("centre" or "prior").
+The pick is the argmax over untrained candidates (lowest index on ties, to rounding:
+`first_max`); the picked context is trained and evaluated (one row of V), until the budget K is
+spent. `first` overrides the first pick's rule of any selector ("centre" or "prior").
 """
 
 from __future__ import annotations
@@ -193,6 +193,20 @@ class SelectionTrace:
         return running.mean(axis=1)
 
 
+# Acquisition values this close to the maximum are ties. After the first pick (the centre) the
+# GP's posterior is symmetric, so mirrored contexts score the same up to rounding (1e-17), and
+# a plain argmax then picked whichever rounding favoured: a change in the last digit of V
+# changed the bank (seen: headwind_high instead of left_crosswind_high).
+TIE_RTOL = 1e-9
+
+
+def first_max(acq: np.ndarray, rtol: float = TIE_RTOL) -> int:
+    """The lowest index whose value is within rtol (relative) of the maximum; NaN never picked."""
+    top = np.nanmax(acq)
+    near = np.flatnonzero(acq >= top - rtol * abs(top))
+    return int(near[0])
+
+
 def _check_budget(budget, n: int) -> int:
     if isinstance(budget, bool) or not isinstance(budget, int | np.integer):
         raise ValueError(f"budget K must be an integer in 1..{n}, got {budget!r}")
@@ -247,7 +261,7 @@ def select_contexts(space: ContextSpace, budget: int,
             mu, sigma = sign * np.diag(pred_mu), np.diag(pred_sigma)
             alpha, best = fit.alpha, sign * losses.min(axis=0)
             acq[order] = np.nan
-            pick = int(np.nanargmax(acq))
+            pick = first_max(acq)
         else:
             table = np.stack(rows)
             own = table[np.arange(step), order]
@@ -263,7 +277,7 @@ def select_contexts(space: ContextSpace, budget: int,
                 acq = acquisition_performance(mu, sigma, best, dist, config.beta, alpha)
             acq = acq.copy()
             acq[order] = np.nan
-            pick = int(np.nanargmax(acq))  # first maximum: ties go to the lowest index
+            pick = first_max(acq)
         row = np.asarray(train_and_evaluate(pick), dtype=float)
         if row.shape != (n,):
             raise ValueError(f"train_and_evaluate({pick}) returned shape {row.shape}; expected "
