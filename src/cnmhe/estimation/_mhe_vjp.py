@@ -18,7 +18,7 @@ the arrival prior xbar). For a cotangent xbar_c of x:
 - theta by the sensitivity (`theta_route="sensitivity"`): xbar_c . X with X the auxiliary
   MHE's dx/dtheta (`window_sensitivity`, 25 columns) taken with X_bar = 0, since the previous
   window's part of d xbar/dtheta reaches theta through xbar's own cotangent. It is the same
-  number (a test checks) at 2.2 times the cost batched (`benchmarks/bench_mhe.py`); it was
+  number (a test checks) at 1.8-2.2 times the cost batched (`benchmarks/bench_mhe.py`); it was
   the route until 2026-12 and is kept as the cross-check and the benchmark's "before".
 
 Dropped, on purpose: the cotangents of w, lam and the solver's diagnostics (w reaches only the
