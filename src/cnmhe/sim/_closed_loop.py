@@ -196,8 +196,9 @@ def init_carry(cfg: LoopConfig, estimator, sc: Scenario, key: jax.Array) -> Loop
                      link_init(cfg.downlink, down0), down0, zero3, zero3, k_run)
 
 
-def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
-    """Frame k (global index) of the flight; i indexes the reference rows of `sc`."""
+def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i, remat: bool = False):
+    """Frame k (global index) of the flight; i indexes the reference rows of `sc`. `remat`:
+    see `onboard_frame`."""
     on = c.onboard
     k_s, k_g, k_l, k_u = frame_keys(c.key, k)
     # off-board: receive, estimate, command
@@ -215,7 +216,7 @@ def _frame(cfg: LoopConfig, estimator, sc: Scenario, c: LoopCarry, k, i):
     tag = estimator.tag(est) if hasattr(estimator, "tag") else jnp.asarray(-1)
     qu, up_in, ok_up = link_step(cfg.uplink, c.uplink, command(cfg, sp, F_est, tau_est),
                                  jax.random.uniform(k_u))
-    on_new, fo = onboard_frame(cfg, sc, on, up_in, k, k_s, k_g)
+    on_new, fo = onboard_frame(cfg, sc, on, up_in, k, k_s, k_g, remat=remat)
     s = on.plant
     rec = FlightRecord(
         t=k * cfg.frame_dt, p_w=s.p_w, v_w=s.v_w, q_wb=s.q_wb, omega_b=s.omega_b,
@@ -253,29 +254,37 @@ class FrameOutput(NamedTuple):
 
 
 def onboard_frame(cfg: LoopConfig, sc: Scenario, on: OnboardState, up_in: Uplink, k,
-                  k_s: jax.Array, k_g: jax.Array, motors_on=True
+                  k_s: jax.Array, k_g: jax.Array, motors_on=True, remat: bool = False
                   ) -> tuple[OnboardState, FrameOutput]:
     """The vehicle's side of frame k: `ticks_per_frame` ticks (500 Hz) of sensing, EKF, Lee
     control, mixing and plant integration on the packet `up_in`, with the frame's sensor and
     gust keys. `motors_on` False stops the motors (the vehicle falls, as a stopped Crazyflie).
+    `remat` True (for reverse mode) keeps only each tick's carry for the backward pass and
+    recomputes the tick there, instead of storing every intermediate of every tick: the same
+    numbers, and on this machine a quarter less time for the closed-loop gradient.
     Returns the new on-board state and the frame's output (its downlink packet, truths)."""
     n_ticks = cfg.ticks_per_frame
     # drawn in float64 and then cast, so a seed's noise is the same in either precision
     ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)).astype(cfg.dtype),
              jax.random.normal(k_g, (n_ticks,) + on.gust.shape).astype(cfg.dtype))
-    on_new, (F_a, tau_a, f_t, M_t, F_r, tau_r) = jax.lax.scan(
-        lambda cc, x: _tick(cfg, sc, up_in, k, cc, x, motors_on), on, ticks)
+    def tick(cc, x):
+        return _tick(cfg, sc, up_in, k, cc, x, motors_on)
+
+    if remat:  # inside a scan, so no common-subexpression hazard: prevent_cse off
+        tick = jax.checkpoint(tick, prevent_cse=False)
+    on_new, (F_a, tau_a, f_t, M_t, F_r, tau_r) = jax.lax.scan(tick, on, ticks)
     down = Downlink(ekf_nav(on_new.ekf), f_t.mean(), M_t.mean(0))
     return on_new, FrameOutput(down, F_a.mean(0), tau_a.mean(0), F_r.mean(0), tau_r.mean(0))
 
 
-def run_frames(cfg: LoopConfig, estimator, sc: Scenario, carry: LoopCarry, k0
-               ) -> tuple[LoopCarry, FlightRecord]:
-    """Fly the frames k0 .. k0 + len(sc.ref_p) - 1; `sc` holds only those reference rows."""
+def run_frames(cfg: LoopConfig, estimator, sc: Scenario, carry: LoopCarry, k0,
+               remat: bool = False) -> tuple[LoopCarry, FlightRecord]:
+    """Fly the frames k0 .. k0 + len(sc.ref_p) - 1; `sc` holds only those reference rows.
+    `remat` True: recompute the ticks in reverse mode (`onboard_frame`); for gradients."""
     n = sc.ref_p.shape[0]
 
     def body(c, i):
-        return _frame(cfg, estimator, sc, c, k0 + i, i)
+        return _frame(cfg, estimator, sc, c, k0 + i, i, remat)
 
     return jax.lax.scan(body, carry, jnp.arange(n))
 

@@ -8,7 +8,8 @@ estimator, the same noise (every draw derives from the flight's key and the glob
 so the loss is a deterministic function of the estimator's parameters and `jax.grad` of it is
 the exact gradient of that rollout. Reverse mode runs through the plant's rotor model, the
 sensors, the EKF and the controller as they are; the MHE's own derivative is its KKT recursion
-(`cnmhe.estimation._mhe_vjp`), never its Gauss-Newton iterations. The carry at a window's start
+(`cnmhe.estimation._mhe_vjp`), never its Gauss-Newton iterations; the ticks are recomputed in
+the backward pass rather than stored (`run_frames(..., remat=True)`). The carry at a window's start
 is a constant of that window (truncated back-propagation): what the parameters did before the
 window is the previous window's business.
 
@@ -80,7 +81,7 @@ def window_starts(cfg: LoopConfig, estimator, sc: Scenario, keys: jax.Array, fra
 def window_loss(cfg: LoopConfig, estimator, sc: Scenario, carry: LoopCarry, k0,
                 tau_v: float = TAU_V) -> jax.Array:
     """L (m^2) of one window re-flown from `carry` with `estimator` (no batch axis)."""
-    _, rec = run_frames(cfg, estimator, sc, carry, k0)
+    _, rec = run_frames(cfg, estimator, sc, carry, k0, remat=True)
     e_p = rec.p_w - rec.p_ref
     e_v = rec.v_w - sc.ref_v
     return jnp.mean(jnp.sum(e_p * e_p, -1) + tau_v**2 * jnp.sum(e_v * e_v, -1))
