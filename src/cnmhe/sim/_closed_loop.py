@@ -267,6 +267,7 @@ def onboard_frame(cfg: LoopConfig, sc: Scenario, on: OnboardState, up_in: Uplink
     # drawn in float64 and then cast, so a seed's noise is the same in either precision
     ticks = (jnp.arange(n_ticks), jax.random.normal(k_s, (n_ticks, 12)).astype(cfg.dtype),
              jax.random.normal(k_g, (n_ticks,) + on.gust.shape).astype(cfg.dtype))
+
     def tick(cc, x):
         return _tick(cfg, sc, up_in, k, cc, x, motors_on)
 
