@@ -90,7 +90,7 @@ def measure(precisions, path: str, batch: int, frames: int, repeats: int) -> dic
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--batch-frames", type=int, default=100, help="frames flown by the batch")
     ap.add_argument("--repeats", type=int, default=5, help="timed rounds (median, best)")

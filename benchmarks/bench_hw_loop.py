@@ -31,7 +31,7 @@ cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--methods", default="base,mhe")
     ap.add_argument("--env", type=int, default=3)
     ap.add_argument("--trajectory", default="figure8")

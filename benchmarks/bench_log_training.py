@@ -87,7 +87,7 @@ def net_loss(flights, vehicle, net) -> float:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--logs", default=None, help="folder of logs (default: repeated examples)")
     ap.add_argument("--context", default=None, help="with --logs: the context to train")
     ap.add_argument("--n-logs", type=int, default=18, help="without --logs: training logs")

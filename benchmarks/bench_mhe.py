@@ -55,7 +55,8 @@ from cnmhe.world import default_lab
 cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
-def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0) -> DownlinkMeas:
+def synthetic_packets(cfg: MHEConfig, T: int, seed: int = 0
+                      ) -> tuple[DownlinkMeas, FrameInfo]:
     """(packets, frame infos) of T frames of a hover with sinusoidal body rates and a constant
     wind force (the infos carry the true disturbance, the supervised loss's target)."""
     params = ModelParams.from_vehicle(cfg.vehicle)
@@ -144,7 +145,7 @@ def closed_loop_rows(repeats: int, train_one: bool) -> dict:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--horizon", type=int, default=10, help="N (the window has N + 1 samples)")
     ap.add_argument("--iterations", type=int, default=3, help="Gauss-Newton iterations")
     ap.add_argument("--tol", type=float, default=1e-9, help="relative KKT tolerance")

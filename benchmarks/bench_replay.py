@@ -84,7 +84,7 @@ def _best(fn, repeats: int) -> tuple[float, float, float]:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--model", default=None, help="trained model file (default: untrained)")
     ap.add_argument("--estimator", choices=("neuromhe", "mhe", "ekf"), default="neuromhe")
     ap.add_argument("--batch", type=int, default=128, help="logs per batch of the headline")

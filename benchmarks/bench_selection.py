@@ -182,7 +182,7 @@ def score(V: np.ndarray, space: ContextSpace, selectors: dict,
 def _interval(x: np.ndarray, rng, B: int = 2000) -> tuple[float, float, float, int]:
     x = x[np.isfinite(x)]
     if x.size == 0:
-        return (float("nan"),) * 3 + (0,)
+        return float("nan"), float("nan"), float("nan"), 0
     boot = rng.choice(x, size=(B, x.size), replace=True).mean(axis=1)
     lo, hi = np.percentile(boot, [2.5, 97.5])
     return float(x.mean()), float(lo), float(hi), int(x.size)
@@ -254,7 +254,7 @@ def real_tables(paths) -> list[tuple[str, np.ndarray, ContextSpace]]:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--quick", action="store_true", help="2 problems per cell (about a minute)")
     ap.add_argument("--problems", type=int, default=8, help="problems per cell of the grid")
     ap.add_argument("--seed", type=int, default=0,

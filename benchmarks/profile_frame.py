@@ -439,7 +439,7 @@ def shares(rows: dict[str, Row], frame: Row, estimator: str, ticks: int) -> dict
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--batch", type=int, default=256, help="flights of the batched rows")
     ap.add_argument("--frames", type=int, default=50, help="frames per run_frames call")
     ap.add_argument("--record", type=int, default=10, help="frames whose inputs the parts run "

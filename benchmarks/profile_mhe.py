@@ -224,7 +224,7 @@ def peaks(n: int, repeats: int) -> dict:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--batch", type=int, default=256, help="windows of the batched rows")
     ap.add_argument("--warm", type=int, default=30, help="packets before the profiled ones")
     ap.add_argument("--steps", type=int, default=25, help="packets (windows) profiled")

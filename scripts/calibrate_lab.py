@@ -37,7 +37,7 @@ cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--lab", type=Path, default=None, help="lab file (default: the paper lab)")
     ap.add_argument("--out", type=Path, default=Path("runs/calibration"))
     ap.add_argument("--seeds", type=int, default=2, help="calibration flights per path")

@@ -28,7 +28,7 @@ cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--bank", type=Path, required=True)
     ap.add_argument("--paper", type=Path, required=True)
     ap.add_argument("--seeds", type=int, default=5)

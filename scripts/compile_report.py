@@ -47,7 +47,7 @@ def table(title: str, groups: dict[str, dict[str, float]], top: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("log", type=Path, help="the CNMHE_COMPILE_LOG file of a run")
     ap.add_argument("--top", type=int, default=25, help="rows per table (default 25)")
     args = ap.parse_args(argv)

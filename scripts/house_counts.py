@@ -70,7 +70,7 @@ def count() -> dict[str, list[str]]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--json", type=Path, default=None, help="also write the counts here")
     ap.add_argument("--list", action="store_true", help="print every item, not only counts")
     args = ap.parse_args()

@@ -78,7 +78,7 @@ def heavy_loop(mass: float) -> LoopConfig:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder")
     ap.add_argument("--contexts", default=",".join(CONTEXTS),
                     help="comma-separated training contexts, or 'all' (default: the three)")

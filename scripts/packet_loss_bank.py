@@ -27,7 +27,7 @@ cnmhe.configure()  # float64, CPU devices, compile cache: before any array
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--bank", type=Path, default=None, help="bank folder (cnmhe select)")
     ap.add_argument("--env", type=int, default=3)
     ap.add_argument("--trajectory", default="figure8")
