@@ -175,6 +175,7 @@ def test_sim_flies_the_attitude_path_and_lands(figure8_pair):
     assert np.isfinite(rmse) and 0 < rmse < 0.3 and rmse < rmse_fs + 0.05, (rmse, rmse_fs)
 
 
+@pytest.mark.slow
 def test_a_state_loss_on_the_attitude_path_holds_on_board_then_lands(world):
     link, flight, truth, _ = _fly(world, "hover", "attitude",
                                   faults=SimFaults(state_outage_s=(3.6, 99.0)))

@@ -282,6 +282,7 @@ def read_or_refuse(path: Path) -> None:
 
 # --- the properties -----------------------------------------------------------------------
 
+@pytest.mark.slow
 @FUZZ
 @given(tables(), st.sampled_from([3, 16, limits.CHUNK_ROWS]))
 def test_any_generated_table_is_read_correctly_or_refused(case, chunk_rows):

@@ -191,6 +191,7 @@ def test_a_flight_beyond_the_design_latency_is_flagged_in_its_metrics(hover):
     assert _compiled() == compiled  # 1 s and 20 ms: one compiled loop
 
 
+@pytest.mark.slow
 def test_cli_fly_warns_about_a_1_s_latency_and_records_it(tmp_path):
     import json
 

@@ -123,6 +123,7 @@ def test_window_sequence_matches_fd(flight, run_hard):
     assert max(block_errors(X0, fd).values()) > 1e-2
 
 
+@pytest.mark.slow
 def test_flipped_costate_sign_breaks_agreement(run_hard):
     """The lambda^T d2f term has teeth: with the costates' sign flipped the check fails."""
     win = take(run_hard[1][6], 33)

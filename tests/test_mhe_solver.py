@@ -155,6 +155,7 @@ def test_all_but_one_sample_masked(flight_windows):
                                  jnp.abs(win.xbar[:3] - win.y[-1, :3]) + 0.5)
 
 
+@pytest.mark.slow
 def test_growing_window_equals_short_horizon(flight_windows):
     """Three packets in a 10-step window: the horizon-2 MHE on them, prior on the first one."""
     win = take(flight_windows, 2)  # the estimator's window after 3 packets

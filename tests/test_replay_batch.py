@@ -121,6 +121,7 @@ def _head(packets, n):
     return tuple(type(t)(*(np.asarray(a)[:n] for a in t)) for t in packets)
 
 
+@pytest.mark.slow
 def test_the_deployed_setting_gives_the_exact_settings_force():
     """MHEConfig.deployed (2 iterations, tol 1e-6) against the default (3, 1e-9) on the
     figure-8 log: d_f comes from the translational chains, which one step solves exactly, so

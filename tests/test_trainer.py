@@ -152,6 +152,7 @@ def test_held_out_rule_stops_at_the_first_rise_and_keeps_the_network_before_it()
         train(Scripted([MOVING]), cfg)
 
 
+@pytest.mark.slow
 def test_equal_optimiser_settings_share_one_compile():
     """The optimiser is a static field of the learning estimator: two trainings with equal
     settings (separate objects) must not trace the compiled step again."""
