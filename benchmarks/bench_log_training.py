@@ -82,7 +82,7 @@ def net_loss(flights, vehicle, net) -> float:
     the network does not move), all logs side by side."""
     cfg = default_log_config(episodes=1, lr=1e-300)
     src = LogTraining(flights, "bench", cfg, vehicle, batch=None)
-    _, _, sums = src.run(0, [net], [cfg.optimiser.init(eqx.filter(net, eqx.is_array))])
+    _, _, sums = src.run(0, [net], [cfg.optimiser.init(eqx.filter(net, eqx.is_array))], [True])
     return float(sums[0, 0] / max(sums[0, 2], 1))
 
 

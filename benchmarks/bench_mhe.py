@@ -121,12 +121,12 @@ def closed_loop_rows(repeats: int, train_one: bool) -> dict:
     nets = [build_net("fixed", jax.random.key(0), WeightMap(), src.mhe.dt)]
     opts = [cfg.optimiser.init(eqx.filter(nets[0], eqx.is_array))]
     t0 = time.perf_counter()
-    src.run(0, nets, opts)
+    src.run(0, nets, opts, [True])
     first = time.perf_counter() - t0
     times = []
     for s in range(repeats):
         t0 = time.perf_counter()
-        src.run(s, nets, opts)
+        src.run(s, nets, opts, [True])
         times.append(time.perf_counter() - t0)
     update = statistics.median(times)
     out = {"update_s": update, "windows": src.n_windows, "window_frames": src.frames,

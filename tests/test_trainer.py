@@ -38,15 +38,20 @@ class Scripted:
         self.mhe = MHEConfig(horizon=10, dt=dt)
         self.n_samples = n_samples
         self.data = data
+        self.calls = []  # the `active` flags of every run, in order
         self.z0 = float(build_net("fixed", jax.random.key(0), WM, dt).z[0])
 
     def steps(self, net) -> int:
         return round(float(net.z[0]) - self.z0)
 
-    def run(self, sample, nets, opt_states):
-        nets = [eqx.tree_at(lambda n: n.z, net, net.z + 1.0) for net in nets]
-        sums = np.array([[N_UPDATES * f(self.steps(n)), 2.0 * N_UPDATES, N_UPDATES]
-                         for f, n in zip(self.losses, nets, strict=True)])
+    def run(self, sample, nets, opt_states, active):
+        # As the closed-loop source does, a stopped model is skipped (net kept, zero sums).
+        self.calls.append(list(active))
+        nets = [eqx.tree_at(lambda n: n.z, net, net.z + 1.0) if a else net
+                for net, a in zip(nets, active, strict=True)]
+        sums = np.array([[N_UPDATES * f(self.steps(n)), 2.0 * N_UPDATES, N_UPDATES] if a
+                         else [0.0, 0.0, 0] for f, n, a in zip(self.losses, nets, active,
+                                                               strict=True)])
         return nets, opt_states, sums
 
     def meta(self, i):
@@ -71,11 +76,19 @@ def test_each_model_stops_on_its_own_and_keeps_its_converged_network():
     assert [source.steps(r.net) for r in res] == [4, 6]
 
 
+def test_a_stopped_model_is_flagged_inactive_to_the_source():
+    source = Scripted([FLAT_AT_3, MOVING])
+    res = train(source, CFG)
+    # model 0 stops after episode 4, so episodes 5 and 6 skip it; it keeps episode 4's network
+    assert source.calls == [[True, True]] * 4 + [[False, True]] * 2
+    assert [source.steps(r.net) for r in res] == [4, 6]
+
+
 @pytest.mark.parametrize("sums,what", [((0.0, 0.0, 0), "mean loss 0.0"),
                                        ((np.nan, 1.0, 5), "mean loss nan")])
 def test_an_episode_without_a_valid_update_is_an_error(sums, what):
     class Broken(Scripted):
-        def run(self, sample, nets, opt_states):
+        def run(self, sample, nets, opt_states, active):
             return nets, opt_states, np.array([sums])
 
     with pytest.raises(RuntimeError, match=rf"training m0: episode 1 produced no valid update "

@@ -154,7 +154,7 @@ class ClosedLoopTraining:
         return stack_estimators([NeuroMHE(self.mhe, self.wm, self.flown(n)) for n in nets
                                  for _ in range(repeat)])
 
-    def run(self, sample: int, nets: list, opt_states: list
+    def run(self, sample: int, nets: list, opt_states: list, active: list[bool]
             ) -> tuple[list, list, np.ndarray]:
         est = self.estimators(nets)
         keys = sim_keys([train_seed(c.index, sample) for c in self.contexts])
@@ -163,6 +163,10 @@ class ClosedLoopTraining:
         sums = np.zeros((len(nets), 3))
         new_nets, new_states = list(nets), list(opt_states)
         for i in range(len(nets)):
+            # A stopped model's gradient would be thrown away: skip it (the flight above keeps
+            # every model, so that its batch, and its compiled program, stay the same).
+            if not active[i]:
+                continue
             # One model's windows per call: the compiled gradient has the same batch (one
             # route's windows) however many contexts train together.
             mine = np.flatnonzero(wins.flight == i)

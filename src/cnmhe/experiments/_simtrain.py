@@ -65,8 +65,10 @@ class SimTraining:
         self.scenario = stack_scenarios([route_scenario(c.name, n_frames=ROUTE_FRAMES, lab=lab)
                                          for c in self.contexts])
 
-    def run(self, sample: int, nets: list, opt_states: list
+    def run(self, sample: int, nets: list, opt_states: list, active: list[bool]
             ) -> tuple[list, list, np.ndarray]:
+        # Every model learns inside one batched flight: a stopped one (`active` False) is flown
+        # anyway, so that the compiled flight keeps its batch.
         delay = int(self.loop.downlink.latency_frames)
         est = stack_estimators([learner(self.cfg, self.mhe, self.loss, n, o, delay)
                                 for n, o in zip(nets, opt_states, strict=True)])

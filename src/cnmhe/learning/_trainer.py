@@ -9,7 +9,8 @@ context): each has its own network, optimiser state, curve and stop.
 
 A model stops when its episode's mean loss changes by less than `tol` relative to the previous
 episode (the paper's 1e-3) after at least `min_episodes`, or at `max_episodes`; it keeps the
-network of the episode it converged in (the source still runs it, so a batch keeps its shape).
+network of the episode it converged in; a source that batches its models still runs a stopped
+one (so that the batch keeps its shape), one that computes them one by one skips it.
 An episode without a valid update, or with a non-finite mean loss, stops the run with an error.
 After every episode a checkpoint is written atomically (`_checkpoint.py`), so an interrupted run
 resumes with `resume=True`.
@@ -172,10 +173,13 @@ class TrainingSource(Protocol):
     @property
     def data(self) -> dict | None: ...
 
-    def run(self, sample: int, nets: list, opt_states: list
+    def run(self, sample: int, nets: list, opt_states: list, active: list[bool]
             ) -> tuple[list, list, np.ndarray]:
         """Learn from sample `sample`, starting at `nets` and `opt_states` (one per model).
 
+        `active[i]` is False once model i has stopped: the trainer ignores what the source
+        returns for it, so a source whose models cost work one by one skips it (and returns
+        its net and state as they came, with zero sums); a batched source may run it anyway.
         Returns the nets and optimiser states after it and sums (n_models, 3): the sum of the
         losses, the sum of the gradient norms and the number of updates taken."""
         ...
@@ -277,7 +281,8 @@ def train(source: TrainingSource, cfg: TrainConfig, *, checkpoint_dir: str | Pat
         prev_nets = list(nets)
         sums = np.zeros((len(names), 3))  # loss, grad norm, updates
         for s in range(source.n_samples):
-            nets, opt_states, got = source.run(s, nets, opt_states)
+            nets, opt_states, got = source.run(s, nets, opt_states,
+                                               [d is None for d in done])
             sums += got
             if progress is not None:
                 progress(f"{source.label}episode {episode + 1}",

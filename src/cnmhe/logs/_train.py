@@ -193,9 +193,10 @@ class LogTraining:
         self.mhe = MHEConfig(horizon=cfg.horizon, dt=1.0 / ESTIMATOR_RATE_HZ, vehicle=vehicle)
         self.data = {"logs": [f.digest for f in self.flights]}
 
-    def run(self, sample: int, nets: list, opt_states: list
+    def run(self, sample: int, nets: list, opt_states: list, active: list[bool]
             ) -> tuple[list, list, np.ndarray]:
-        # delay 0: a log's reference force at row k belongs to the packet of row k.
+        # One model, which the trainer only runs while it is active. delay 0: a log's
+        # reference force at row k belongs to the packet of row k.
         est = learner(self.cfg, self.mhe, self.loss, nets[0], opt_states[0], delay=0)
         if self.batch == 1:
             fl = self.flights[sample]
