@@ -8,6 +8,7 @@ import pytest
 from cnmhe.estimation._mhe_kalman import auxiliary_mhe, smoother_rw
 from cnmhe.estimation._mhe_linalg import cholesky, mm, mv, solve_lower, spd_solve
 from cnmhe.estimation._mhe_model import (
+    TRANS,
     TransitionInputs,
     continuous_dynamics,
     costate_hessian,
@@ -134,6 +135,13 @@ def test_split_merge_round_trip():
     assert t.shape == (3, 11, 2, 5) and r.shape == (11, 6, 5)
     np.testing.assert_array_equal(t[1, :, 1], a[:, 4])  # chain y, d_f,y
     np.testing.assert_array_equal(merge_state(t, r, 1), a)
+    for axis in (0, 1, 2):  # every chain's rows are TRANS's, whichever axis is the state
+        b = jnp.moveaxis(a, 1, axis)
+        t, r = split_state(b, axis)
+        for i, rows in enumerate(TRANS):
+            for j, row in enumerate(rows):
+                np.testing.assert_array_equal(jnp.take(t[i], j, axis), jnp.take(b, row, axis))
+        np.testing.assert_array_equal(merge_state(t, r, axis), b)
     w = jnp.asarray(RNG.normal(size=(10, 6)))
     t, r = split_noise(w)
     np.testing.assert_array_equal(t[2, :, 0], w[:, 2])

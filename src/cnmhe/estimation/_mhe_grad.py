@@ -32,9 +32,10 @@ import jax.numpy as jnp
 from cnmhe._types import Array, Float
 from cnmhe.estimation._mhe_kalman import auxiliary_mhe
 from cnmhe.estimation._mhe_model import (
-    TRANS,
     ModelParams,
     measure,
+    merge_state,
+    split_state,
     trans_jacobians,
 )
 from cnmhe.estimation._mhe_rot import rot_costate_hessian, rot_jacobians
@@ -46,6 +47,19 @@ _diag = jnp.vectorize(jnp.diag, signature="(n)->(n,n)")
 # (R11 is fixed); it gets R[v_y]'s column, whose derivative is exactly zero there.
 _CHAIN_COLS = tuple((i, 3 + i, 12, 13 + max(i - 1, 0), 18, 19 + i) for i in range(3))
 _ROT_COLS = (6, 7, 8, 9, 10, 11, 12, 15, 16, 17, 18, 22, 23, 24)
+
+
+def _cols(m: Array, cols: tuple[int, ...]) -> Array:
+    """m[..., cols] for static cols, by slices rather than a gather (and `_spread` rather
+    than a scatter), which XLA:CPU runs as loops over their indices: the batched gradient
+    is about 7 % faster so, with the same numbers to the bit."""
+    return jnp.stack([m[..., c] for c in cols], -1)
+
+
+def _spread(m: Array, cols: tuple[int, ...], n: int) -> Array:
+    """The (..., n) array with m's last axis in columns `cols` (distinct) and zeros elsewhere."""
+    zero = jnp.zeros_like(m[..., 0])
+    return jnp.stack([m[..., cols.index(c)] if c in cols else zero for c in range(n)], -1)
 
 
 Sensitivity = Float[Array, "n1 12 25"]
@@ -94,20 +108,18 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
     a = jnp.concatenate([a_meas[:, :3], a_zero, a_meas[:, 3:], a_zero], 1)
     a = a.at[0].add((x[0] - window.xbar)[:, None] * dwts.P)
     b = w[:, :, None] * dwts.Q  # L^w theta (N, 6, 25)
-    # Column subsets: the weights that can move each block (static index tables).
-    cols_t = jnp.array(_CHAIN_COLS)  # (3, 6)
-    cols_r = jnp.array(_ROT_COLS)  # (14,)
-    rows_t = jnp.array(TRANS)  # (3, 2): the chain's (v_i, d_f,i) in x
     mR = window.mask[:, None] * wts.R
     s = mR[:, :3].T[..., None] * jnp.array([1.0, 0.0])  # (3, N+1, 2): weight of v_i only
     s_r = jnp.concatenate([mR[:, 3:], jnp.zeros_like(mR[:, 3:])], -1)  # (N+1, 6)
 
-    # Translational chains (linear): no second-order terms, L^xw = 0, L^ww = Q.
+    # Translational chains (linear): no second-order terms, L^xw = 0, L^ww = Q. Each chain's
+    # rows of a, b and X_bar, in its own columns.
     F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
-    a_t = jax.vmap(lambda r, c: a[:, r][:, :, c], (0, 0))(rows_t, cols_t)  # (3, N+1, 2, 6)
-    b_t = jax.vmap(lambda i, c: b[:, i][:, None, c], (0, 0))(jnp.arange(3), cols_t)
-    Xbar_t = jax.vmap(lambda r, c: window.X_bar[r][:, c], (0, 0))(rows_t, cols_t)
-    cov_t = jax.vmap(lambda r: jnp.diag(1.0 / wts.P[r]))(rows_t)
+    chains = lambda m: jnp.stack([_cols(m[i], c) for i, c in enumerate(_CHAIN_COLS)])
+    a_t = chains(split_state(a, axis=1)[0])  # (3, N+1, 2, 6)
+    b_t = chains(jnp.moveaxis(b[:, :3, None], 1, 0))  # (3, N, 1, 6)
+    Xbar_t = chains(split_state(window.X_bar, axis=0)[0])  # (3, 2, 6)
+    cov_t = _diag(1.0 / split_state(wts.P)[0])  # (3, 2, 2)
     Q_t = wts.Q[:, :3].T[..., None, None]  # (3, N, 1, 1)
     B_t = jnp.zeros(G_t.shape[:-2] + (2, 1), x.dtype)
     aux_t = jax.vmap(auxiliary_mhe, (0, 0, 0, None, 0, 0, 0, None, None))
@@ -120,14 +132,13 @@ def window_sensitivity(params: ModelParams, dt: float, window: MHEWindow,
                                                                     dt)
     A_r = _diag(s_r).at[:-1].add(-hess[:, :6, :6])
     D_r = _diag(wts.Q[:, 3:]) - hess[:, 6:, 6:]
-    X_r, W_r, L_r = auxiliary_mhe(jnp.diag(1.0 / wts.P[6:]), window.X_bar[6:][:, cols_r], A_r,
-                                  -hess[:, :6, 6:], D_r, a[:, 6:][:, :, cols_r],
-                                  b[:, 3:][:, :, cols_r], F_r, G_r)
+    X_r, W_r, L_r = auxiliary_mhe(jnp.diag(1.0 / wts.P[6:]), _cols(window.X_bar[6:], _ROT_COLS),
+                                  A_r, -hess[:, :6, 6:], D_r, _cols(a[:, 6:], _ROT_COLS),
+                                  _cols(b[:, 3:], _ROT_COLS), F_r, G_r)
 
-    X = jnp.zeros(x.shape + (theta.shape[0],), x.dtype)
-    for i in range(3):
-        X = X.at[:, rows_t[i][:, None], cols_t[i][None, :]].set(X_t[i])
-    X = X.at[:, 6:, cols_r].set(X_r)
+    n = theta.shape[0]
+    X_t = jnp.stack([_spread(X_t[i], c, n) for i, c in enumerate(_CHAIN_COLS)])
+    X = merge_state(X_t, _spread(X_r, _ROT_COLS, n), axis=1)
     if not full:
         return X
     return X, W_r, L_r

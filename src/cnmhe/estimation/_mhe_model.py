@@ -116,10 +116,13 @@ def trans_jacobians(params: ModelParams, active: Float[Array, ""], dt: float
 def split_state(a: Array, axis: int = -1) -> tuple[Array, Array]:
     """A state axis (12) -> (translational (3, ..., 2, ...), rotational (..., 6, ...)).
 
-    The chains' axis comes first; inside a chain the order is (v_i, d_f,i).
+    The chains' axis comes first; inside a chain the order is (v_i, d_f,i). A reshape, not a
+    gather of TRANS's indices.
     """
     axis = axis % a.ndim
-    t = jnp.moveaxis(jnp.take(a, jnp.array(TRANS), axis=axis), axis, 0)
+    t = jax.lax.slice_in_dim(a, 0, 6, axis=axis)  # [v_x v_y v_z | d_f,x d_f,y d_f,z]
+    t = t.reshape(t.shape[:axis] + (2, 3) + t.shape[axis + 1:])
+    t = jnp.moveaxis(jnp.swapaxes(t, axis, axis + 1), axis, 0)
     return t, jax.lax.slice_in_dim(a, 6, 12, axis=axis)
 
 

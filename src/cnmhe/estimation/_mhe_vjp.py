@@ -39,7 +39,13 @@ import jax.numpy as jnp
 from cnmhe._types import Array, Float
 from cnmhe.estimation._mhe_grad import window_sensitivity
 from cnmhe.estimation._mhe_kalman import auxiliary_mhe
-from cnmhe.estimation._mhe_model import TRANS, ModelParams, TransitionInputs, trans_jacobians
+from cnmhe.estimation._mhe_model import (
+    ModelParams,
+    TransitionInputs,
+    merge_state,
+    split_state,
+    trans_jacobians,
+)
 from cnmhe.estimation._mhe_rot import rot_costate_hessian, rot_jacobians
 from cnmhe.estimation._mhe_solver import MHEWindow, SolverResult, lagrangian, solve_window
 from cnmhe.estimation._weights import MHEWeights, weight_schedule
@@ -58,13 +64,12 @@ def kkt_adjoint(params: ModelParams, dt: float, window: MHEWindow, weights: MHEW
     """
     u = window.u
     N = w.shape[0]
-    rows_t = jnp.array(TRANS)  # (3, 2)
     mR = window.mask[:, None] * weights.R
     # Translational chains: L^xx = diag(m R on v_i, 0), no second-order terms, L^ww = Q.
     F_t, G_t = jax.vmap(trans_jacobians, (None, 0, None))(params, u.active, dt)
     s_t = mR[:, :3].T[..., None] * jnp.array([1.0, 0.0])  # (3, N+1, 2)
-    a_t = -jax.vmap(lambda r: rhs[:, r])(rows_t)[..., None]  # (3, N+1, 2, 1)
-    cov_t = jax.vmap(lambda r: jnp.diag(1.0 / weights.P[r]))(rows_t)
+    a_t = -split_state(rhs, axis=1)[0][..., None]  # (3, N+1, 2, 1)
+    cov_t = _diag(1.0 / split_state(weights.P)[0])  # (3, 2, 2)
     Q_t = weights.Q[:, :3].T[..., None, None]  # (3, N, 1, 1)
     zeros_t = (jnp.zeros((3, 2, 1)), jnp.zeros((3, N, 2, 1)), jnp.zeros((3, N, 1, 1)))
     aux_t = jax.vmap(auxiliary_mhe, (0, 0, 0, 0, 0, 0, 0, None, None))
@@ -81,11 +86,8 @@ def kkt_adjoint(params: ModelParams, dt: float, window: MHEWindow, weights: MHEW
     X_r, W_r, L_r = auxiliary_mhe(jnp.diag(1.0 / weights.P[6:]), jnp.zeros((6, 1)), A_r,
                                   -hess[:, :6, 6:], D_r, -rhs[:, 6:, None],
                                   jnp.zeros((N, 3, 1)), F_r, G_r)
-    mu_x = jnp.zeros_like(x).at[:, 6:].set(X_r[..., 0])
-    mu_lam = jnp.zeros_like(lam).at[:, 6:].set(L_r[..., 0])
-    for i in range(3):
-        mu_x = mu_x.at[:, rows_t[i]].set(X_t[i, ..., 0])
-        mu_lam = mu_lam.at[:, rows_t[i]].set(L_t[i, ..., 0])
+    mu_x = merge_state(X_t[..., 0], X_r[..., 0], axis=1)
+    mu_lam = merge_state(L_t[..., 0], L_r[..., 0], axis=1)
     mu_w = jnp.concatenate([W_t[:, :, 0, 0].T, W_r[..., 0]], -1)
     return mu_x, mu_w, mu_lam
 
