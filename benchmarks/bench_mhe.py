@@ -12,10 +12,11 @@ supervised loss and its chain rule of Eq. 9, clipping and one Adam step); "VJP, 
 "VJP, adjoint": what closed-loop training runs per frame, one solve and its custom VJP (the
 gradient in theta and the window's data), theta's cotangent by the auxiliary MHE's 25
 columns (the route before 2026-12) or by the one-column adjoint (the default).
-Keys: solve_grad_ms_single, estimator_steps_per_s_batched, train_step_ms_single,
-solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop runs it), plus every row
-of the table. The windows come from a synthetic flight
-of the MHE's own model (hover with sinusoidal rates, noisy measurements), so that every solve
+Keys: solve_grad_ms_single, estimator_steps_per_s_batched (the solve alone),
+solve_grad_steps_per_s_batched (solve and gradient, as training runs them),
+train_step_ms_single, solve_grad_ms_in_scan (per step inside a lax.scan, as the closed loop
+runs it), plus every row of the table. The windows come from a synthetic flight of the MHE's
+own model (hover with sinusoidal rates, noisy measurements), so that every solve
 is a realistic warm-started one. With --closed-loop: the closed-loop training update of one
 context (`closed_loop` in the JSON: seconds per update, ms per 2 s window) and, with --cl-train,
 one context trained end to end.
@@ -245,7 +246,8 @@ def main(argv=None) -> dict:
     summary = {
         "solve_grad_ms_single": by["solve+gradient"]["single_ms"],
         "solve_grad_ms_in_scan": by["solve+gradient"]["in_scan_ms"],
-        "estimator_steps_per_s_batched": by["solve"]["batched_per_s"],
+        "estimator_steps_per_s_batched": by["solve"]["batched_per_s"],  # the solve alone
+        "solve_grad_steps_per_s_batched": by["solve+gradient"]["batched_per_s"],
         "train_step_ms_single": by["train step"]["single_ms"],
         "horizon": cfg.horizon, "iterations": cfg.iterations, "tol": cfg.tol, "batch": B,
         "rows": rows,
