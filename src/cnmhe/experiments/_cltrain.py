@@ -56,11 +56,10 @@ from cnmhe.sim import (
     ROUTE_FRAMES,
     route_scenario,
     sim_keys,
-    simulate,
     stack_estimators,
     stack_scenarios,
 )
-from cnmhe.sim._windows import window_starts, window_value_and_grad
+from cnmhe.sim._windows import fly_windows, window_starts, window_value_and_grad
 from cnmhe.world import Context, Lab, default_lab
 
 
@@ -141,8 +140,9 @@ class ClosedLoopTraining:
         self.scenario = stack_scenarios(routes)
         k = cfg.stop_flights
         self.stop_scenario = stack_scenarios([r for r in routes for _ in range(k)])
-        self.stop_keys = sim_keys([stop_seed(c.index, j) for c in self.contexts
-                                   for j in range(k)])
+        # Held-out flight j of every context, a batch like the training flights' (below).
+        self.stop_keys = [sim_keys([stop_seed(c.index, j) for c in self.contexts])
+                          for j in range(k)]
         self.last_change = np.zeros(len(self.contexts))
 
     def flown(self, net):
@@ -150,9 +150,8 @@ class ClosedLoopTraining:
         (`as_weightnet`), so that both stages share their compiled flights and gradient."""
         return as_weightnet(net, self.cfg.features)
 
-    def estimators(self, nets: list, repeat: int = 1):
-        return stack_estimators([NeuroMHE(self.mhe, self.wm, self.flown(n)) for n in nets
-                                 for _ in range(repeat)])
+    def estimators(self, nets: list):
+        return stack_estimators([NeuroMHE(self.mhe, self.wm, self.flown(n)) for n in nets])
 
     def run(self, sample: int, nets: list, opt_states: list, active: list[bool]
             ) -> tuple[list, list, np.ndarray]:
@@ -196,10 +195,15 @@ class ClosedLoopTraining:
         return new_nets, new_states, sums
 
     def fly_stop_flights(self, nets: list):
-        """The held-out flights (stop_flights per context) with these models: the record."""
-        est = self.estimators(nets, self.cfg.stop_flights)
-        return simulate(self.loop, est, self.stop_scenario, self.stop_keys, batched=True,
-                        per_flight_estimator=True, chunk_frames=self.frames)
+        """The held-out flights (stop_flights per context) with these models: the record,
+        context-major (flight j of context i at i * stop_flights + j). They fly as batches of
+        one flight per context, through the training flights' own program (`fly_windows`):
+        nothing more to compile."""
+        est = self.estimators(nets)
+        recs = [fly_windows(self.loop, est, self.scenario, keys, self.frames, self.n_windows)
+                for keys in self.stop_keys]
+        return jax.tree.map(lambda *xs: np.stack(xs, 1).reshape((-1,) + xs[0].shape[1:]),
+                            *recs)
 
     def held_out(self, nets: list) -> np.ndarray:
         """The held-out closed-loop loss of each model (m^2, mean over its flights)."""

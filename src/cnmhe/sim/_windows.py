@@ -55,21 +55,39 @@ _init = eqx.filter_jit(jax.vmap(init_carry, in_axes=(None, 0, 0, 0)))
 _run = eqx.filter_jit(jax.vmap(run_frames, in_axes=(None, 0, 0, 0, None)))
 
 
-def window_starts(cfg: LoopConfig, estimator, sc: Scenario, keys: jax.Array, frames: int,
-                  n_windows: int) -> Windows:
-    """Fly a batch of flights (one estimator per flight: its array leaves carry the flight
-    axis) for n_windows windows of `frames` frames; the carries at the windows' starts."""
+def _fly(cfg: LoopConfig, estimator, sc: Scenario, keys: jax.Array, frames: int,
+         n_windows: int, keep_records: bool):
+    """The batch flown window by window: (carries at the windows' starts, their scenarios,
+    k0s, the records of the whole flights (flight axis first) or None)."""
     if frames < 1 or n_windows < 1:
         raise ValueError(f"window_starts: frames = {frames} and n_windows = {n_windows} must "
                          "be >= 1")
     carry = _strong(_init(cfg, estimator, _slice_refs(sc, 0, frames, 1), keys))
-    carries, scens, k0s = [], [], []
+    carries, scens, k0s, recs = [], [], [], []
     for j in range(n_windows):
         chunk = _slice_refs(sc, j * frames, (j + 1) * frames, 1)
         carries.append(carry)
         scens.append(chunk)
         k0s.append(j * frames)
-        carry, _ = _run(cfg, estimator, chunk, carry, jnp.asarray(j * frames))
+        carry, rec = _run(cfg, estimator, chunk, carry, jnp.asarray(j * frames))
+        if keep_records:
+            recs.append(jax.tree.map(np.asarray, rec))
+    rec = (jax.tree.map(lambda *xs: np.concatenate(xs, 1), *recs) if keep_records else None)
+    return carries, scens, k0s, rec
+
+
+def fly_windows(cfg: LoopConfig, estimator, sc: Scenario, keys: jax.Array, frames: int,
+                n_windows: int):
+    """The records (flight axis first) of the flights that `window_starts` flies: the same
+    compiled program, so that held-out flights of a training's batch compile nothing more."""
+    return _fly(cfg, estimator, sc, keys, frames, n_windows, True)[3]
+
+
+def window_starts(cfg: LoopConfig, estimator, sc: Scenario, keys: jax.Array, frames: int,
+                  n_windows: int) -> Windows:
+    """Fly a batch of flights (one estimator per flight: its array leaves carry the flight
+    axis) for n_windows windows of `frames` frames; the carries at the windows' starts."""
+    carries, scens, k0s, _ = _fly(cfg, estimator, sc, keys, frames, n_windows, False)
     n_f = keys.shape[0]
     # flight-major: window j of flight i sits at i * n_windows + j
     flat = lambda *xs: jnp.stack(xs, 1).reshape((-1,) + xs[0].shape[1:])
