@@ -18,7 +18,12 @@ from cnmhe.estimation import MHEConfig, NeuroMHE, WeightMap
 from cnmhe.experiments._labloop import lab_loop
 from cnmhe.learning import as_weightnet, build_net, constant_part
 from cnmhe.sim import route_scenario, sim_keys, stack_estimators, stack_scenarios
-from cnmhe.sim._windows import window_starts, window_value_and_grad, window_values
+from cnmhe.sim._windows import (
+    fly_windows,
+    window_starts,
+    window_value_and_grad,
+    window_values,
+)
 
 pytestmark = pytest.mark.slow
 FRAMES = 100
@@ -75,3 +80,19 @@ def test_weight_network_gradient_matches_finite_differences(loop):
     net = build_net("weightnet", jax.random.key(3), WeightMap(), features="heading_free")
     net = eqx.tree_at(lambda n: n.layers[2].weight, net, net.layers[2].weight * 20.0)
     _check(loop, net)
+
+
+def test_held_out_flights_are_the_flights_the_windows_start_from(loop):
+    """`fly_windows` (the trainer's held-out flights) flies what `window_starts` flies, with
+    the program it compiled: each window's starting carry is the record at its first frame."""
+    est = stack_estimators([NeuroMHE(MHEConfig.deployed(), WeightMap(),
+                                     as_weightnet(build_net("fixed", jax.random.key(0),
+                                                            WeightMap()), "heading_free"))])
+    sc = stack_scenarios([route_scenario("tailwind_high", n_frames=9 * FRAMES)])
+    wins = window_starts(loop, est, sc, sim_keys([7]), FRAMES, 9)
+    rec = fly_windows(loop, est, sc, sim_keys([7]), FRAMES, 9)
+    assert rec.p_w.shape == (1, 9 * FRAMES, 3)
+    starts = np.arange(9) * FRAMES
+    np.testing.assert_array_equal(rec.p_w[0, starts], np.asarray(wins.carry.onboard.plant.p_w))
+    np.testing.assert_array_equal(rec.v_w[0, starts], np.asarray(wins.carry.onboard.plant.v_w))
+    assert np.all(np.diff(rec.t[0]) > 0)  # the windows in order, none repeated
