@@ -60,8 +60,8 @@ def _fly(cfg: LoopConfig, estimator, sc: Scenario, keys: jax.Array, frames: int,
     """The batch flown window by window: (carries at the windows' starts, their scenarios,
     k0s, the records of the whole flights (flight axis first) or None)."""
     if frames < 1 or n_windows < 1:
-        raise ValueError(f"window_starts: frames = {frames} and n_windows = {n_windows} must "
-                         "be >= 1")
+        raise ValueError(f"flying windows: frames = {frames} and n_windows = {n_windows} "
+                         "must be >= 1")
     carry = _strong(_init(cfg, estimator, _slice_refs(sc, 0, frames, 1), keys))
     carries, scens, k0s, recs = [], [], [], []
     for j in range(n_windows):
